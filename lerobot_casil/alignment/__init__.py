@@ -1,0 +1,194 @@
+"""Alignment: where each prior skill starts in each training episode, computed once and cached.
+
+`align_dataset` reads the numeric columns of a LeRobotDataset, runs the configured aligner per task and returns
+an `Alignment` (per-episode skill start frames). Results are cached on disk under a key that hashes the data
+columns used, the priors and the aligner settings, so a second run reuses them and any change to the data or
+the priors recomputes them. The cache folder is ``$CASIL_CACHE_DIR`` or ``~/.cache/lerobot_casil/alignment``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .aligners import ALIGNERS, align_task
+from .monotonic import AlignmentError, monotonic_align, starts_to_labels
+
+__all__ = [
+    "ALIGNERS",
+    "Alignment",
+    "AlignmentError",
+    "align_dataset",
+    "load_episode_arrays",
+    "monotonic_align",
+    "starts_to_labels",
+]
+
+logger = logging.getLogger(__name__)
+CACHE_VERSION = 1
+ALIGNMENT_COLUMNS = ("observation.state", "observation.environment_state", "action")
+
+
+@dataclass
+class Alignment:
+    """Per-episode skill segmentation. `starts[ep]` holds the K start frames (frame_index) of episode `ep`."""
+
+    starts: dict[int, list[int]]
+    lengths: dict[int, int]
+    tasks: dict[int, str]
+    aligner: str
+
+    def to_json(self) -> dict:
+        return {
+            "version": CACHE_VERSION,
+            "aligner": self.aligner,
+            "episodes": {
+                str(ep): {"task": self.tasks[ep], "length": self.lengths[ep], "starts": self.starts[ep]}
+                for ep in sorted(self.starts)
+            },
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> Alignment:
+        eps = {int(k): v for k, v in d["episodes"].items()}
+        return cls(
+            starts={k: list(map(int, v["starts"])) for k, v in eps.items()},
+            lengths={k: int(v["length"]) for k, v in eps.items()},
+            tasks={k: v["task"] for k, v in eps.items()},
+            aligner=d["aligner"],
+        )
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("CASIL_CACHE_DIR", Path.home() / ".cache" / "lerobot_casil" / "alignment"))
+
+
+def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
+    """Read the numeric columns used for alignment from a dataset's parquet files, grouped by episode.
+
+    Returns {episode_index: {"task_index": int, "frames": (T, D) float array sorted by frame_index,
+    "action_dim": number of trailing action columns in "frames"}}.
+    """
+    import pyarrow.dataset as pads
+
+    cols = [c for c in ALIGNMENT_COLUMNS if c in features]
+    if not cols:
+        raise AlignmentError(
+            f"The dataset at {root} has none of the columns {ALIGNMENT_COLUMNS} needed for alignment."
+        )
+    table = pads.dataset(Path(root) / "data", format="parquet").to_table(
+        columns=["index", "episode_index", "frame_index", "task_index", *cols]
+    )
+    ep_idx = table["episode_index"].to_numpy()
+    frame_idx = table["frame_index"].to_numpy()
+    task_idx = table["task_index"].to_numpy()
+    index = table["index"].to_numpy()
+    parts = []
+    for c in cols:
+        arr = np.asarray(table[c].to_pylist(), dtype=np.float64)
+        parts.append(arr.reshape(len(arr), -1))
+    # Actions last: aligners that model actions given observations split the columns at `action_dim`.
+    frames = np.concatenate(parts, axis=1)
+    action_dim = parts[-1].shape[1] if cols[-1] == "action" else 0
+    out: dict[int, dict] = {}
+    for ep in np.unique(ep_idx):
+        sel = np.flatnonzero(ep_idx == ep)
+        sel = sel[np.argsort(frame_idx[sel])]
+        out[int(ep)] = {
+            "task_index": int(task_idx[sel[0]]),
+            "index": index[sel],
+            "frames": frames[sel],
+            "action_dim": action_dim,
+        }
+    return out
+
+
+def _cache_key(episodes: dict[int, dict], task_names: dict[int, str], task_priors: dict, aligner: str) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"v": CACHE_VERSION, "aligner": aligner, "priors": task_priors}, sort_keys=True).encode())
+    for ep in sorted(episodes):
+        h.update(f"{ep}:{task_names[episodes[ep]['task_index']]}".encode())
+        h.update(np.ascontiguousarray(episodes[ep]["frames"]).tobytes())
+    return h.hexdigest()[:32]
+
+
+def align_dataset(
+    root: str | Path,
+    features: dict,
+    task_names: dict[int, str],
+    task_priors: dict[str, list[str]],
+    aligner: str = "controller_em",
+    use_cache: bool = True,
+) -> Alignment:
+    """Segment every episode of the dataset at `root` into its task's prior skills (cached).
+
+    Args:
+        root: dataset root folder (holds `data/`).
+        features: the dataset's feature dict (to know which columns exist).
+        task_names: {task_index: task string}.
+        task_priors: {task string: [skill, ...]}.
+        aligner: one of ALIGNERS.
+    Raises:
+        AlignmentError: an episode is shorter than its number of skills, or data are not finite.
+    """
+    if aligner not in ALIGNERS:
+        raise ValueError(f"Unknown aligner {aligner!r}; choose one of {ALIGNERS}.")
+    episodes = load_episode_arrays(root, features)
+    for ep, d in episodes.items():
+        if not np.all(np.isfinite(d["frames"])):
+            raise AlignmentError(
+                f"Episode {ep} of the dataset at {root} has NaN or inf in {ALIGNMENT_COLUMNS}; clean or drop it."
+            )
+        task = task_names[d["task_index"]]
+        k = len(task_priors[task])
+        if len(d["frames"]) < k:
+            raise AlignmentError(
+                f"Episode {ep} of the dataset at {root} has {len(d['frames'])} frames, fewer than the {k} skills "
+                f"of its task {task!r}: each skill needs at least one frame. Drop the episode or shorten the prior file."
+            )
+    key = _cache_key(episodes, task_names, task_priors, aligner)
+    path = cache_dir() / f"{key}.json"
+    if use_cache and path.is_file():
+        try:
+            result = Alignment.from_json(json.loads(path.read_text()))
+            logger.info(f"Loaded cached alignment {path}")
+            return result
+        except (ValueError, KeyError, json.JSONDecodeError):
+            logger.warning(f"Ignoring unreadable alignment cache {path}; recomputing.")
+
+    t0 = time.perf_counter()
+    starts: dict[int, list[int]] = {}
+    by_task: dict[str, list[int]] = {}
+    for ep, d in episodes.items():
+        by_task.setdefault(task_names[d["task_index"]], []).append(ep)
+    for task, eps in by_task.items():
+        task_starts = align_task(
+            aligner,
+            [episodes[ep]["frames"] for ep in eps],
+            len(task_priors[task]),
+            action_dim=episodes[eps[0]]["action_dim"],
+        )
+        for ep, s in zip(eps, task_starts, strict=True):
+            starts[ep] = [int(v) for v in s]
+    result = Alignment(
+        starts=starts,
+        lengths={ep: len(d["frames"]) for ep, d in episodes.items()},
+        tasks={ep: task_names[d["task_index"]] for ep, d in episodes.items()},
+        aligner=aligner,
+    )
+    logger.info(
+        f"Aligned {len(episodes)} episodes with the '{aligner}' aligner in {time.perf_counter() - t0:.2f}s"
+    )
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(result.to_json()))
+        os.replace(tmp, path)  # atomic: a reader never sees a half-written cache file
+    return result

@@ -1,0 +1,122 @@
+"""Aligners: split each demonstration of a task into that task's K prior skills, in order.
+
+All aligners see the demonstrations of one task together and return, per episode, the K start frames of its
+skills. They differ only in how they score frames against skills; the monotonic DP does the rest.
+
+- ``uniform``: K equal-length segments. A baseline and a sanity check, not a real aligner.
+- ``controller_em``: the offline default. Each skill is modelled as its own linear-Gaussian controller,
+  a_t ~ N(W_k [s_t; 1], diag(v_k)), over standardised observations s_t (state and environment state) and
+  actions a_t, shared across all demos of a task. Viterbi EM: segment every demo with the monotonic DP under
+  the current controllers, refit each controller by ridge regression on its frames, repeat until the
+  segmentation stops changing. This is hierarchical BC's "skill-conditioned action likelihood", constrained
+  to the priors' order and count; it finds where the behaviour (the mapping from what is seen to what is
+  done) changes, which is what a human's skill boundary usually means.
+- ``hmm``: A left-to-right hidden Markov model with one diagonal-Gaussian emission per
+  skill over standardised state/action features, shared across all demos of a task, fitted by Viterbi EM
+  (hard EM / segmental k-means): segment with the DP, refit each skill's Gaussian on its frames, repeat. It
+  uses the priors' count and order only; the texts name the segments.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .monotonic import AlignmentError, monotonic_align
+
+ALIGNERS = ("controller_em", "hmm", "uniform")
+
+
+def uniform_starts(length: int, num_skills: int) -> np.ndarray:
+    if length < num_skills:
+        raise AlignmentError(f"cannot split {length} frames into {num_skills} non-empty skills")
+    return np.floor(np.arange(num_skills) * length / num_skills).astype(np.int64)
+
+
+def _gaussian_scores(x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """Diagonal-Gaussian log-likelihood of each frame under each skill: (T, D) x (K, D) -> (T, K)."""
+    diff = x[:, None, :] - mean[None]
+    return -0.5 * ((diff**2) / var[None] + np.log(var[None])).sum(-1)
+
+
+def hmm_align(
+    episodes: list[np.ndarray], num_skills: int, max_iters: int = 30, var_floor: float = 1e-2
+) -> list[np.ndarray]:
+    """Viterbi-EM alignment of a task's episodes (each (T_i, D) features) into `num_skills` ordered skills."""
+    for i, x in enumerate(episodes):
+        if len(x) < num_skills:
+            raise AlignmentError(f"episode {i} has {len(x)} frames, fewer than its {num_skills} skills")
+    allx = np.concatenate(episodes)
+    mu, sd = allx.mean(0), allx.std(0) + 1e-6
+    feats = [(x - mu) / sd for x in episodes]
+    starts = [uniform_starts(len(x), num_skills) for x in feats]
+    for _ in range(max_iters):
+        sums = np.zeros((num_skills, allx.shape[1]))
+        sq = np.zeros_like(sums)
+        counts = np.zeros(num_skills)
+        for x, s in zip(feats, starts, strict=True):
+            bounds = list(s) + [len(x)]
+            for k in range(num_skills):
+                seg = x[bounds[k] : bounds[k + 1]]
+                sums[k] += seg.sum(0)
+                sq[k] += (seg**2).sum(0)
+                counts[k] += len(seg)
+        mean = sums / counts[:, None]
+        var = np.maximum(sq / counts[:, None] - mean**2, var_floor)
+        new_starts = [monotonic_align(_gaussian_scores(x, mean, var)) for x in feats]
+        converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
+        starts = new_starts
+        if converged:
+            break
+    return starts
+
+
+def controller_em_align(
+    episodes: list[np.ndarray], num_skills: int, action_dim: int, max_iters: int = 30, ridge: float = 0.1
+) -> list[np.ndarray]:
+    """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
+
+    `episodes` hold (T_i, D) frames whose last `action_dim` columns are the actions. `ridge` is the ridge
+    penalty per frame of a segment (0.03-0.3 gave the same fetch alignment; much smaller overfits short skills).
+    """
+    if action_dim <= 0:
+        raise ValueError("the controller_em aligner needs the dataset's 'action' column")
+    for i, x in enumerate(episodes):
+        if len(x) < num_skills:
+            raise AlignmentError(f"episode {i} has {len(x)} frames, fewer than its {num_skills} skills")
+    allx = np.concatenate(episodes)
+    mu, sd = allx.mean(0), allx.std(0) + 1e-6
+    feats = [(x - mu) / sd for x in episodes]
+    obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
+    act = [f[:, -action_dim:] for f in feats]
+    eye = np.eye(obs[0].shape[1])
+    starts = [uniform_starts(len(x), num_skills) for x in feats]
+    for _ in range(max_iters):
+        controllers = []
+        for k in range(num_skills):
+            bounds = [(list(s) + [len(o)])[k : k + 2] for s, o in zip(starts, obs, strict=True)]
+            o_k = np.concatenate([o[b0:b1] for o, (b0, b1) in zip(obs, bounds, strict=True)])
+            a_k = np.concatenate([a[b0:b1] for a, (b0, b1) in zip(act, bounds, strict=True)])
+            w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
+            var = np.maximum((a_k - o_k @ w).var(0), 1e-3)
+            controllers.append((w, var))
+        new_starts = []
+        for o, a in zip(obs, act, strict=True):
+            scores = np.stack(
+                [-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1
+            )
+            new_starts.append(monotonic_align(scores))
+        converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
+        starts = new_starts
+        if converged:
+            break
+    return starts
+
+
+def align_task(name: str, episodes: list[np.ndarray], num_skills: int, action_dim: int = 0) -> list[np.ndarray]:
+    if name == "controller_em":
+        return controller_em_align(episodes, num_skills, action_dim)
+    if name == "uniform":
+        return [uniform_starts(len(x), num_skills) for x in episodes]
+    if name == "hmm":
+        return hmm_align(episodes, num_skills)
+    raise ValueError(f"Unknown aligner {name!r}; choose one of {ALIGNERS}.")

@@ -1,0 +1,119 @@
+"""Fetch pick-and-place as a LeRobot-style env: reach above the block, grasp it, carry it, hold it at the target.
+
+Wraps gymnasium-robotics `FetchPickAndPlace-v4` (25 Hz, 4-D actions: end-effector xyz velocity and gripper).
+Observations follow LeRobot's conventions:
+- ``agent_pos`` (10): gripper position (3), finger widths (2), gripper linear velocity (3), finger velocities (2);
+- ``environment_state`` (18): block position (3), block minus gripper (3), block rotation (3), block linear and
+  angular velocity (6), target position (3);
+- ``pixels`` (H, W, 3 uint8), only with ``obs_type="pixels_agent_pos"``.
+
+The episode ends (terminated) once the block has stayed at the target for `hold_steps` consecutive steps;
+``info["is_success"]`` is True from then on. Otherwise it is truncated after `max_episode_steps`.
+Fetch randomises the block and target positions from the reset seed. Optional perturbations for evaluation:
+Gaussian action noise (`action_noise`) and random pushes (`push_prob`: per step, the commanded motion is
+replaced by a random full-speed one).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+FETCH_TASK = "Pick up the block and place it at the target."
+FETCH_PRIORS = [
+    "Move the gripper above the block.",
+    "Lower the gripper and grasp the block.",
+    "Carry the block to the target.",
+    "Hold the block at the target.",
+]
+
+
+def split_fetch_obs(obs: dict) -> tuple[np.ndarray, np.ndarray]:
+    o = obs["observation"]
+    agent = np.concatenate([o[0:3], o[9:11], o[20:23], o[23:25]])
+    env_state = np.concatenate([o[3:6], o[6:9], o[11:14], o[14:17], o[17:20], obs["desired_goal"]])
+    return agent.astype(np.float32), env_state.astype(np.float32)
+
+
+class FetchPickPlaceEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        obs_type: str = "state",
+        image_size: int = 96,
+        render_mode: str | None = "rgb_array",
+        max_episode_steps: int = 50,
+        hold_steps: int = 10,
+        action_noise: float = 0.0,
+        push_prob: float = 0.0,
+    ):
+        if obs_type not in ("state", "pixels_agent_pos"):
+            raise ValueError(f"obs_type must be 'state' or 'pixels_agent_pos', got {obs_type!r}")
+        import gymnasium_robotics
+
+        gym.register_envs(gymnasium_robotics)
+        self.obs_type = obs_type
+        self.render_mode = render_mode
+        self.image_size = image_size
+        self._max_episode_steps = max_episode_steps
+        self.hold_steps = hold_steps
+        self.action_noise = action_noise
+        self.push_prob = push_prob
+        self.task = FETCH_TASK
+        self.task_description = FETCH_TASK
+        self._env = gym.make(
+            "FetchPickAndPlace-v4", render_mode="rgb_array", width=image_size, height=image_size
+        ).unwrapped
+        obs_spaces = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (10,), np.float32),
+            "environment_state": spaces.Box(-np.inf, np.inf, (18,), np.float32),
+        }
+        if obs_type == "pixels_agent_pos":
+            obs_spaces["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs_spaces)
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._held = 0
+        self.raw_obs: dict | None = None  # the wrapped env's own observation, for scripted experts
+
+    def _obs(self, raw: dict) -> dict:
+        self.raw_obs = raw
+        agent, env_state = split_fetch_obs(raw)
+        out = {"agent_pos": agent, "environment_state": env_state}
+        if self.obs_type == "pixels_agent_pos":
+            out["pixels"] = self._env.render()
+        return out
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed + 1_000_003)
+        raw, _ = self._env.reset(seed=seed)
+        self._steps = 0
+        self._held = 0
+        return self._obs(raw), {"is_success": False}
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64).reshape(4)
+        if self.push_prob > 0 and self._rng.random() < self.push_prob:
+            action = action.copy()
+            action[:3] = self._rng.uniform(-1, 1, 3)
+        if self.action_noise > 0:
+            action = action + self._rng.normal(0, self.action_noise, 4)
+        action = np.clip(action, -1.0, 1.0)
+        raw, reward, _, _, info = self._env.step(action)
+        self._steps += 1
+        at_goal = bool(info.get("is_success", 0.0))
+        self._held = self._held + 1 if at_goal else 0
+        success = self._held >= self.hold_steps
+        truncated = (not success) and self._steps >= self._max_episode_steps
+        return self._obs(raw), float(reward), success, truncated, {"is_success": success}
+
+    def render(self):
+        return self._env.render()
+
+    def close(self):
+        self._env.close()

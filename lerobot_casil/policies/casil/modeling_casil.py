@@ -1,0 +1,443 @@
+"""CasIL: Cognition-Action-based Skill Imitation Learning (Chen et al., AAAI 2024) as a LeRobot policy.
+
+Two levels, trained end to end on unlabeled demos plus per-task cognition priors (ordered skill texts):
+
+- `CognitionGenerator` (high level) picks one of the K options (skills) when the previous one ends:
+  F(o | G, observations since the last skill start, option chain so far). The option chain is embedded by an
+  LSTM; the goal text G is fused with the observation tokens by FiLM; a transformer with the chain summary as
+  query and the goal, observation and sub-goal (skill text) tokens as keys/values produces a vector scored
+  against every option's embedding. It also predicts the skill's duration H(t).
+- `SkillPolicy` (low level) is a small causal transformer (Decision-Transformer style) over the steps of the
+  current skill, with the option (plus goal) as the first token; it predicts the action at every step and the
+  number of steps left in the skill, which ends the skill at run time.
+
+Training targets (which option is active at each frame, where its skill starts and ends) come from aligning
+the prior texts with each demo once, before training (`lerobot_casil.alignment`); batches reach them through
+the `index` column every LeRobot batch carries.
+"""
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_PREFIX
+
+from lerobot_casil.alignment import align_dataset
+from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder
+from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, PriorFileError, load_task_priors, option_vocabulary
+from lerobot_casil.text import embed_texts
+
+logger = logging.getLogger(__name__)
+NEG_INF = -1e9  # finite "minus infinity" for masked logits: keeps softmax / cross-entropy NaN-free
+
+
+class CognitionGenerator(nn.Module):
+    """High level: which option (skill) to run next, and for how long."""
+
+    def __init__(self, config: CasILConfig):
+        super().__init__()
+        d = config.dim_model
+        self.goal_proj = GLU(config.text_feature_dim, config.text_embed_dim)
+        self.goal_token = nn.Linear(config.text_embed_dim, d)
+        self.film = nn.Linear(config.text_embed_dim, 2 * d)  # FiLM: per-channel scale and shift from G
+        self.obs_pos = nn.Embedding(config.max_skill_steps, d)
+        self.chain_start = nn.Parameter(torch.zeros(1, 1, d))  # the "no option yet" input of the LSTM
+        self.chain_lstm = nn.LSTM(d, config.lstm_hidden_dim, batch_first=True)
+        self.chain_out = nn.Linear(config.lstm_hidden_dim, d)
+        layer = nn.TransformerDecoderLayer(
+            d, config.n_heads, config.dim_feedforward, config.dropout, batch_first=True, norm_first=True
+        )
+        self.decoder = nn.TransformerDecoder(layer, config.n_layers)
+        self.norm = nn.LayerNorm(d)
+        self.query = nn.Linear(d, d)
+        self.duration_head = nn.Linear(d, 1)
+
+    def forward(
+        self,
+        goal_text: Tensor,  # (B, text_feature_dim)
+        obs_tokens: Tensor,  # (B, W, d) encoded observations of the current skill so far
+        obs_valid: Tensor,  # (B, W) bool
+        obs_steps: Tensor,  # (B, W) long, step index inside the skill
+        chain: Tensor,  # (B, K, d) embeddings of the task's options in prior order
+        chain_len: Tensor,  # (B,) long: how many options of the chain have been run already
+        subgoal_valid: Tensor,  # (B, K) bool: which chain slots are real skills of the task
+        option_emb: Tensor,  # (V, d) every option's embedding
+        option_allowed: Tensor,  # (B, V) bool: options of the sample's task
+    ) -> tuple[Tensor, Tensor]:
+        b, d = obs_tokens.shape[0], obs_tokens.shape[-1]
+        g = self.goal_proj(goal_text)
+        gamma, beta = self.film(g).chunk(2, dim=-1)
+        fused = obs_tokens * (1 + gamma[:, None]) + beta[:, None] + self.obs_pos(obs_steps)
+        # LSTM over [start, o_1, ..., o_K]; its output at position chain_len summarises o_1..o_{chain_len}.
+        # The LSTM is causal, so options after chain_len do not leak into that output.
+        lstm_out, _ = self.chain_lstm(torch.cat([self.chain_start.expand(b, 1, d), chain], dim=1))
+        summary = lstm_out.gather(1, chain_len.view(b, 1, 1).expand(b, 1, lstm_out.shape[-1]))
+        query = self.chain_out(summary)  # (B, 1, d)
+        memory = torch.cat([self.goal_token(g)[:, None], fused, chain], dim=1)
+        memory_pad = torch.cat([torch.zeros_like(obs_valid[:, :1]), ~obs_valid, ~subgoal_valid], dim=1)
+        h = self.norm(self.decoder(query, memory, memory_key_padding_mask=memory_pad)[:, 0])
+        logits = self.query(h) @ option_emb.T / math.sqrt(d)
+        logits = logits.masked_fill(~option_allowed, NEG_INF)
+        log_duration = self.duration_head(h).squeeze(-1)  # log(1 + H)
+        return logits, log_duration
+
+
+class SkillPolicy(nn.Module):
+    """Low level: causal transformer over [option token, s_start, ..., s_t] of the current skill."""
+
+    def __init__(self, config: CasILConfig, action_dim: int):
+        super().__init__()
+        d = config.dim_model
+        self.goal_proj = GLU(config.text_feature_dim, d)
+        self.pos = nn.Embedding(config.max_skill_steps, d)
+        layer = nn.TransformerEncoderLayer(
+            d, config.n_heads, config.dim_feedforward, config.dropout, batch_first=True, norm_first=True
+        )
+        self.encoder = nn.TransformerEncoder(layer, config.n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d)
+        self.action_head = nn.Linear(d, action_dim)
+        self.remaining_head = nn.Linear(d, 1)
+        w = config.history_length + 1
+        self.register_buffer("causal_mask", torch.triu(torch.ones(w, w, dtype=torch.bool), 1), persistent=False)
+
+    def forward(
+        self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """option (B, d), goal_text (B, Dt), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining) (B, W)."""
+        first = (option + self.goal_proj(goal_text))[:, None]
+        x = torch.cat([first, obs_tokens + self.pos(obs_steps)], dim=1)
+        pad = torch.cat([torch.zeros_like(obs_valid[:, :1]), ~obs_valid], dim=1)
+        # Every query can see the option token, so no attention row is fully masked.
+        h = self.norm(self.encoder(x, mask=self.causal_mask, src_key_padding_mask=pad)[:, 1:])
+        return self.action_head(h), self.remaining_head(h).squeeze(-1)
+
+
+@dataclass
+class _RolloutState:
+    """What `select_action` remembers between steps, one row per environment."""
+
+    option: Tensor  # (B,) active option id
+    chain: Tensor  # (B,) number of skills started so far (the option chain's length)
+    elapsed: Tensor  # (B,) steps spent in the active skill
+    duration: Tensor  # (B,) the generator's predicted duration H of the active skill
+    need_new: Tensor  # (B,) bool: call the generator before the next action
+    history: Tensor  # (B, W, d) encoded observations of the active skill (right-aligned)
+    history_len: Tensor  # (B,) valid entries at the right end of `history`
+    task: Tensor  # (B,) task id
+
+
+class CasILPolicy(PreTrainedPolicy):
+    config_class = CasILConfig
+    name = "casil"
+
+    def __init__(self, config: CasILConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        if not config.task_priors:
+            self._read_priors(dataset_meta)
+        elif config.text_feature_dim <= 0:
+            raise ValueError("config.task_priors is set but text_feature_dim is not: the checkpoint is incomplete.")
+        self.tasks = list(config.task_priors)
+        self.options = option_vocabulary(config.task_priors)
+        self._build_task_tables()
+        if self._fresh_text_embeddings is None:
+            goal = torch.zeros(len(self.tasks), config.text_feature_dim)
+            opt = torch.zeros(len(self.options), config.text_feature_dim)
+        else:
+            goal, opt = self._fresh_text_embeddings
+        # Persistent: saved in model.safetensors so inference needs no text model.
+        self.register_buffer("goal_text_emb", goal)
+        self.register_buffer("option_text_emb", opt)
+
+        d = config.dim_model
+        self.obs_encoder = ObservationEncoder(config)
+        self.option_proj = GLU(config.text_feature_dim, d)
+        self.option_id_emb = nn.Embedding(len(self.options), d)
+        self.generator = CognitionGenerator(config)
+        self.low_level = SkillPolicy(config, config.action_feature.shape[0])
+        self.register_buffer("window_offsets", torch.arange(1 - config.history_length, 1), persistent=False)
+
+        self._has_alignment = False
+        if dataset_meta is not None:
+            self._setup_alignment(dataset_meta)
+        self._state: _RolloutState | None = None
+        self._warned_unknown_task = False
+
+    # ------------------------------------------------------------------ setup
+    def _read_priors(self, dataset_meta) -> None:
+        """Fresh training run: read the prior files of the dataset's tasks and embed all texts once."""
+        if dataset_meta is None:
+            raise ValueError(
+                "A new CasIL policy needs its training dataset (for the task strings and cognition priors). "
+                "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained."
+            )
+        tasks = _dataset_tasks(dataset_meta)
+        path = self.config.priors_path or Path(dataset_meta.root) / DATASET_PRIORS_DIRNAME
+        self.config.task_priors = load_task_priors(path, tasks)
+        vocab = option_vocabulary(self.config.task_priors)
+        emb = embed_texts(tasks + vocab, self.config.text_encoder)
+        self.config.text_feature_dim = int(emb.shape[1])
+        self._fresh_text_embeddings = (emb[: len(tasks)].clone(), emb[len(tasks) :].clone())
+        logger.info(f"CasIL priors: {self.config.task_priors}")
+
+    _fresh_text_embeddings = None
+
+    def _build_task_tables(self) -> None:
+        k_max = max(len(s) for s in self.config.task_priors.values())
+        ids = torch.zeros(len(self.tasks), k_max, dtype=torch.long)
+        valid = torch.zeros(len(self.tasks), k_max, dtype=torch.bool)
+        allowed = torch.zeros(len(self.tasks), len(self.options), dtype=torch.bool)
+        for t, task in enumerate(self.tasks):
+            for k, skill in enumerate(self.config.task_priors[task]):
+                ids[t, k] = self.options.index(skill)
+                valid[t, k] = True
+                allowed[t, ids[t, k]] = True
+        self.register_buffer("task_option_ids", ids, persistent=False)
+        self.register_buffer("task_option_valid", valid, persistent=False)
+        self.register_buffer("task_option_allowed", allowed, persistent=False)
+        self.register_buffer("task_num_skills", valid.sum(1), persistent=False)
+
+    def _setup_alignment(self, dataset_meta) -> None:
+        """Align every training episode with its task's priors and build per-frame lookup tables by `index`."""
+        names = {int(r.task_index): t for t, r in dataset_meta.tasks.iterrows()} if dataset_meta.tasks is not None else {}
+        if not names or dataset_meta.total_frames == 0:
+            raise ValueError(f"The dataset at {dataset_meta.root} has no frames; CasIL cannot train on it.")
+        missing = [t for t in names.values() if t not in self.config.task_priors]
+        if missing:
+            raise PriorFileError(
+                f"Dataset tasks {missing} have no cognition priors in this policy (known tasks: {self.tasks}). "
+                "Train a new policy on this dataset, with a prior file per task."
+            )
+        alignment = align_dataset(
+            dataset_meta.root,
+            dataset_meta.features,
+            names,
+            self.config.task_priors,
+            aligner=self.config.aligner,
+            use_cache=self.config.use_alignment_cache,
+        )
+        self.alignment = alignment
+        n = dataset_meta.total_frames
+        tables = {k: torch.full((n,), -1, dtype=torch.long) for k in ("option", "pos", "start", "end", "task", "frame")}
+        from_index = dict(
+            zip(dataset_meta.episodes["episode_index"], dataset_meta.episodes["dataset_from_index"], strict=True)
+        )
+        for ep, starts in alignment.starts.items():
+            task = alignment.tasks[ep]
+            t_id = self.tasks.index(task)
+            length = alignment.lengths[ep]
+            bounds = [*starts, length]
+            base = int(from_index[ep])
+            for k in range(len(starts)):
+                sl = slice(base + bounds[k], base + bounds[k + 1])
+                tables["option"][sl] = int(self.task_option_ids[t_id, k])
+                tables["pos"][sl] = k
+                tables["start"][sl] = bounds[k]
+                tables["end"][sl] = bounds[k + 1]
+            tables["task"][base : base + length] = t_id
+            tables["frame"][base : base + length] = torch.arange(length)
+        for k, v in tables.items():
+            self.register_buffer(f"_frame_{k}", v, persistent=False)
+        self._has_alignment = True
+
+    # ------------------------------------------------------------------ shared pieces
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def option_embeddings(self) -> Tensor:
+        """(V, d): text embedding of each skill (GLU-projected) plus a learned per-option vector."""
+        return self.option_proj(self.option_text_emb) + self.option_id_emb.weight
+
+    def _observations(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        return {k: v for k, v in batch.items() if k.startswith(OBS_PREFIX) and not k.endswith("_is_pad")}
+
+    def _cognition(self, task, tokens, valid, steps, chain_len, option_emb):
+        chain = option_emb[self.task_option_ids[task]]  # (B, K, d)
+        return self.generator(
+            self.goal_text_emb[task],
+            tokens,
+            valid,
+            steps,
+            chain,
+            chain_len,
+            self.task_option_valid[task],
+            option_emb,
+            self.task_option_allowed[task],
+        )
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        if not self._has_alignment:
+            raise RuntimeError("This CasIL policy was created without its training dataset; it cannot compute a loss.")
+        cfg = self.config
+        index = batch["index"].long().view(-1)
+        if int(index.max()) >= self._frame_option.shape[0] or int(self._frame_option[index].min()) < 0:
+            raise RuntimeError("Batch frames are missing from the alignment (was the dataset changed?).")
+        option, pos = self._frame_option[index], self._frame_pos[index]
+        start, end = self._frame_start[index], self._frame_end[index]
+        task, frame = self._frame_task[index], self._frame_frame[index]
+        b = index.shape[0]
+
+        # Window of the last W frames; keep only those inside the current skill.
+        frames = frame[:, None] + self.window_offsets  # (B, W) frame_index of each window slot
+        valid = frames >= start[:, None]
+        pad_key = next((k for k in batch if k.startswith(OBS_PREFIX) and k.endswith("_is_pad")), None)
+        if pad_key is not None:
+            valid = valid & ~batch[pad_key].bool()
+        steps = (frames - start[:, None]).clamp(0, cfg.max_skill_steps - 1)
+        tokens = self.obs_encoder(self._observations(batch), (b, cfg.history_length))
+
+        option_emb = self.option_embeddings()
+        chain_len = pos
+        if self.training and cfg.chain_dropout > 0:
+            chain_len = torch.where(torch.rand(b, device=pos.device) < cfg.chain_dropout, 0, pos)
+        logits, log_duration = self._cognition(task, tokens, valid, steps, chain_len, option_emb)
+        cognition_loss = F.cross_entropy(logits, option)
+        duration_loss = F.mse_loss(log_duration, torch.log1p((end - start).float()))
+
+        if cfg.cognition_weight > 0:
+            option_vec = option_emb[option]  # teacher forcing with the aligned option
+        else:
+            # "w/o Cognition": the option is latent, sampled straight-through so the action loss trains F.
+            onehot = F.gumbel_softmax(logits, tau=cfg.gumbel_temperature, hard=True)
+            option_vec = onehot @ option_emb
+        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[task], tokens, valid, steps)
+
+        act_valid = valid & ~batch["action_is_pad"].bool() if "action_is_pad" in batch else valid
+        target = batch[ACTION].reshape(b, cfg.history_length, -1)
+        err = (actions - target).abs() if cfg.action_loss == "l1" else (actions - target) ** 2
+        mask = act_valid.unsqueeze(-1).float()
+        action_loss = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp(min=1.0)
+        remaining = torch.log1p((end[:, None] - 1 - frames).clamp(min=0).float())
+        remaining_loss = (((log_remaining - remaining) ** 2) * valid.float()).sum() / valid.float().sum().clamp(min=1.0)
+
+        loss = action_loss + cfg.termination_weight * (remaining_loss + duration_loss)
+        if cfg.cognition_weight > 0:
+            loss = loss + cfg.cognition_weight * cognition_loss
+        accuracy = (logits.argmax(-1) == option).float().mean()
+        return loss, {
+            "action_loss": action_loss.item(),
+            "cognition_loss": cognition_loss.item(),
+            "cognition_acc": accuracy.item(),
+            "remaining_loss": remaining_loss.item(),
+            "duration_loss": duration_loss.item(),
+        }
+
+    # ------------------------------------------------------------------ inference
+    def reset(self):
+        """Forget the option chain, the active skill and its history (call at every episode start)."""
+        self._state = None
+
+    def _task_ids(self, batch: dict, b: int, device) -> Tensor:
+        tasks = batch.get("task")
+        if isinstance(tasks, str):
+            tasks = [tasks] * b
+        if not tasks:
+            tasks = [""] * b
+        ids = []
+        for t in tasks:
+            if t in self.config.task_priors:
+                ids.append(self.tasks.index(t))
+            elif len(self.tasks) == 1:
+                # Documented fallback: a single-task policy runs its one task whatever the env calls it.
+                if not self._warned_unknown_task:
+                    logger.warning(f"Unknown task {t!r}; using the policy's only task {self.tasks[0]!r}.")
+                    self._warned_unknown_task = True
+                ids.append(0)
+            else:
+                raise ValueError(f"Unknown task {t!r}. This CasIL policy knows the tasks: {self.tasks}")
+        return torch.tensor(ids, dtype=torch.long, device=device)
+
+    def _new_state(self, b: int, task: Tensor) -> _RolloutState:
+        dev, w, d = task.device, self.config.history_length, self.config.dim_model
+        zeros = torch.zeros(b, dtype=torch.long, device=dev)
+        return _RolloutState(
+            option=zeros.clone(),
+            chain=zeros.clone(),
+            elapsed=zeros.clone(),
+            duration=torch.ones(b, device=dev),
+            need_new=torch.ones(b, dtype=torch.bool, device=dev),
+            history=torch.zeros(b, w, d, device=dev),
+            history_len=zeros.clone(),
+            task=task,
+        )
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the skill state."""
+        cfg = self.config
+        obs = self._observations(batch)
+        b = next(iter(obs.values())).shape[0]
+        device = next(iter(obs.values())).device
+        if self._state is None or self._state.history.shape[0] != b:
+            self._state = self._new_state(b, self._task_ids(batch, b, device))
+        st = self._state
+        w = cfg.history_length
+
+        token = self.obs_encoder(obs, (b,))
+        new = st.need_new
+        st.elapsed = torch.where(new, 0, st.elapsed)
+        st.history_len = torch.where(new, 0, st.history_len)
+        st.history = torch.cat([st.history[:, 1:], token[:, None]], dim=1)
+        st.history_len = (st.history_len + 1).clamp(max=w)
+        slots = torch.arange(w, device=device)
+        valid = slots[None] >= (w - st.history_len)[:, None]
+        steps = (st.elapsed[:, None] - (w - 1 - slots)[None]).clamp(0, cfg.max_skill_steps - 1)
+
+        option_emb = self.option_embeddings()
+        if bool(new.any()):
+            idx = new.nonzero().squeeze(1)
+            k_max = self.task_option_ids.shape[1]
+            logits, log_duration = self._cognition(
+                st.task[idx], st.history[idx], valid[idx], steps[idx], st.chain[idx].clamp(max=k_max), option_emb
+            )
+            st.option[idx] = logits.argmax(-1)
+            st.duration[idx] = torch.expm1(log_duration).clamp(min=1.0)
+            st.chain[idx] += 1
+            st.need_new = torch.zeros_like(new)
+
+        actions, log_remaining = self.low_level(
+            option_emb[st.option], self.goal_text_emb[st.task], st.history, valid, steps
+        )
+        st.elapsed = st.elapsed + 1
+        remaining = torch.expm1(log_remaining[:, -1])
+        has_next = st.chain < self.task_num_skills[st.task]
+        done = (remaining < cfg.termination_threshold) | (st.elapsed >= cfg.max_duration_factor * st.duration)
+        st.need_new = has_next & done
+        return actions[:, -1:]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The next action (B, action_dim). CasIL decides afresh at every step (closed loop), so no queue."""
+        self.eval()
+        return self.predict_action_chunk(batch)[:, 0]
+
+    def current_skills(self) -> list[dict]:
+        """The active skill of each env: {"position": k in the chain, "option": id, "text": skill text}."""
+        if self._state is None:
+            return []
+        return [
+            {"position": int(c) - 1, "option": int(o), "text": self.options[int(o)]}
+            for o, c in zip(self._state.option, self._state.chain, strict=True)
+        ]
+
+    @property
+    def current_skill(self) -> str | None:
+        """Text of the skill env 0 is executing, or None before the first step."""
+        skills = self.current_skills()
+        return skills[0]["text"] if skills else None
+
+
+def _dataset_tasks(dataset_meta) -> list[str]:
+    if dataset_meta.tasks is None or len(dataset_meta.tasks) == 0:
+        raise ValueError(f"The dataset at {dataset_meta.root} has no tasks.")
+    ordered = sorted(((int(r.task_index), t) for t, r in dataset_meta.tasks.iterrows()))
+    return [t for _, t in ordered]

@@ -1,0 +1,77 @@
+"""Observation and text encoders shared by CasIL and the baselines, so comparisons differ only in the policy."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
+
+
+class GLU(nn.Module):
+    """Gated linear unit projection (the paper encodes task information and options with GLUs)."""
+
+    def __init__(self, in_dim: int, out_dim: int):
+        super().__init__()
+        self.proj = nn.Linear(in_dim, 2 * out_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return nn.functional.glu(self.proj(x), dim=-1)
+
+
+class SmallCNN(nn.Module):
+    """Four strided conv layers and global average pooling: a fast image encoder for CPU training."""
+
+    def __init__(self, out_dim: int):
+        super().__init__()
+        chans = [3, 32, 64, 64, 128]
+        layers = []
+        for cin, cout in zip(chans[:-1], chans[1:], strict=True):
+            layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.GroupNorm(8, cout), nn.ReLU()]
+        self.net = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(128, out_dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+def make_image_backbone(name: str, out_dim: int) -> nn.Module:
+    if name == "cnn":
+        return SmallCNN(out_dim)
+    import torchvision
+
+    net = getattr(torchvision.models, name)(weights=None)  # never downloads weights
+    net.fc = nn.Linear(net.fc.in_features, out_dim)
+    return net
+
+
+class ObservationEncoder(nn.Module):
+    """Encodes one time step of observations (state, environment state, cameras) into a `dim_model` vector.
+
+    Inputs have any leading shape (e.g. (B,) or (B, T)); the output is (*leading, dim_model).
+    """
+
+    def __init__(self, config):
+        super().__init__()
+        self.state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in (config.input_features or {})]
+        self.image_keys = sorted(config.image_features)
+        low_dim = sum(config.input_features[k].shape[0] for k in self.state_keys)
+        self.cameras = nn.ModuleDict(
+            {k.replace(".", "_"): make_image_backbone(config.vision_backbone, config.image_embed_dim) for k in self.image_keys}
+        )
+        in_dim = low_dim + config.image_embed_dim * len(self.image_keys)
+        if in_dim == 0:
+            raise ValueError("No observation inputs: give observation.state, observation.environment_state or images.")
+        self.mlp = nn.Sequential(
+            nn.Linear(in_dim, config.dim_model),
+            nn.GELU(),
+            nn.Dropout(config.dropout),
+            nn.Linear(config.dim_model, config.dim_model),
+        )
+
+    def forward(self, batch: dict[str, Tensor], leading: tuple[int, ...]) -> Tensor:
+        parts = [batch[k].reshape(*leading, -1) for k in self.state_keys]
+        for k in self.image_keys:
+            img = batch[k]
+            flat = img.reshape(-1, *img.shape[-3:])
+            parts.append(self.cameras[k.replace(".", "_")](flat).reshape(*leading, -1))
+        return self.mlp(torch.cat(parts, dim=-1))

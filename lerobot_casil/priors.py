@@ -1,0 +1,165 @@
+"""Cognition priors: the human-written, ordered skill descriptions of each task.
+
+File format (UTF-8 text):
+
+    # task: Pick up the block and place it at the red target.
+    # Lines starting with '#' are comments, blank lines are ignored.
+    Move the gripper above the block.
+    Lower the gripper and grasp the block.
+    Carry the block to the target.
+    Hold the block at the target.
+
+Each non-comment line is one skill, in the order a person would do them.
+
+Matching a prior file to a dataset task string (the LeRobotDataset ``task``, CasIL's goal G):
+
+1. ``priors_path`` is a single file: it applies to every task of the dataset, unless it carries a
+   ``# task: <task string>`` header, in which case it applies to that task only.
+2. ``priors_path`` is a folder: every ``*.txt`` file in it is read. A file with a ``# task: ...`` header
+   belongs to exactly that task string; a file without one belongs to the task whose *slug* equals the
+   file name's stem. The slug of a string is its lower-case form with every run of characters other
+   than a-z and 0-9 replaced by ``_`` (``"Pick up the block."`` -> ``pick_up_the_block``).
+
+Skills with the same text (after whitespace normalisation) in different tasks share one option.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+TASK_HEADER = re.compile(r"^#\s*task\s*:\s*(.+?)\s*$", re.IGNORECASE)
+
+# Default folder name, inside a dataset's root, where `casil-collect` writes prior files and where the
+# policy looks for them when `priors_path` is not given.
+DATASET_PRIORS_DIRNAME = "cognition_priors"
+
+
+class PriorFileError(ValueError):
+    """A cognition-prior file is missing, unreadable or malformed. The message says which file and how to fix it."""
+
+
+def slugify(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+def normalize_skill(text: str) -> str:
+    """Collapse whitespace so that trivially different spellings of one skill share an option."""
+    return " ".join(text.split())
+
+
+@dataclass(frozen=True)
+class PriorFile:
+    path: Path
+    skills: list[str]
+    task: str | None  # from a '# task:' header, if any
+
+
+def read_prior_file(path: str | Path) -> PriorFile:
+    """Parse one prior file. Raises PriorFileError for missing, non-UTF-8, empty or duplicated content."""
+    path = Path(path)
+    if not path.is_file():
+        raise PriorFileError(f"Cognition-prior file not found: {path}. Create it with one skill description per line.")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise PriorFileError(f"Cognition-prior file {path} is not valid UTF-8 ({e}). Re-save it as UTF-8.") from e
+
+    task = None
+    skills: list[str] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line:
+            continue
+        if line.startswith("#"):
+            m = TASK_HEADER.match(line)
+            if m:
+                if task is not None:
+                    raise PriorFileError(f"{path}:{lineno}: a second '# task:' header; a prior file belongs to one task.")
+                task = m.group(1)
+            continue
+        skill = normalize_skill(line)
+        if skill in skills:
+            raise PriorFileError(
+                f"{path}:{lineno}: skill {skill!r} is listed twice. Each skill of a task must be described once; "
+                "merge the two lines or reword one of them."
+            )
+        skills.append(skill)
+    if not skills:
+        raise PriorFileError(
+            f"Cognition-prior file {path} has no skills (only blank or '#' lines). "
+            "Write one skill description per line, in the order they are performed."
+        )
+    return PriorFile(path=path, skills=skills, task=task)
+
+
+def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, list[str]]:
+    """Return {task string: [skill, ...]} for every task in `tasks`, read from a prior file or folder.
+
+    Raises PriorFileError when a task has no prior file (naming the file that was looked for), when two files
+    claim the same task, or when a file is malformed. Prior files for tasks absent from `tasks` only warn.
+    """
+    priors_path = Path(priors_path)
+    if not tasks:
+        raise PriorFileError("The dataset has no tasks; cannot match cognition priors.")
+    if priors_path.is_file():
+        prior = read_prior_file(priors_path)
+        if prior.task is None:
+            return {task: list(prior.skills) for task in tasks}
+        files = [prior]
+    elif priors_path.is_dir():
+        files = [read_prior_file(p) for p in sorted(priors_path.glob("*.txt"))]
+        if not files:
+            raise PriorFileError(f"No '*.txt' cognition-prior files in folder {priors_path}.")
+    else:
+        raise PriorFileError(
+            f"Cognition priors not found at {priors_path}: pass --policy.priors_path=<file or folder> "
+            f"(one '*.txt' file per task, see lerobot_casil/priors.py for the format)."
+        )
+
+    by_task: dict[str, PriorFile] = {}
+    by_slug: dict[str, PriorFile] = {}
+    for f in files:
+        table, key = (by_task, f.task) if f.task is not None else (by_slug, f.path.stem)
+        if key in table:
+            raise PriorFileError(f"Two cognition-prior files for task {key!r}: {table[key].path} and {f.path}.")
+        table[key] = f
+
+    result: dict[str, list[str]] = {}
+    used: set[Path] = set()
+    for task in tasks:
+        f = by_task.get(task) or by_slug.get(slugify(task))
+        if f is None:
+            where = priors_path if priors_path.is_dir() else priors_path.parent
+            raise PriorFileError(
+                f"No cognition-prior file for dataset task {task!r}. Expected {where / (slugify(task) + '.txt')} "
+                f"or a file in {where} starting with the line '# task: {task}'."
+            )
+        result[task] = list(f.skills)
+        used.add(f.path)
+    for f in files:
+        if f.path not in used:
+            logger.warning(f"Cognition-prior file {f.path} matches no task of the dataset; it is ignored.")
+    return result
+
+
+def write_prior_file(path: str | Path, task: str, skills: list[str]) -> None:
+    """Write a prior file with a '# task:' header (used by the collection command)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    body = [f"# task: {task}", "# One skill per line, in the order a person would do them.", *skills, ""]
+    path.write_text("\n".join(body), encoding="utf-8")
+
+
+def option_vocabulary(task_priors: dict[str, list[str]]) -> list[str]:
+    """Unique skill texts over all tasks, in first-seen order: option i of the model is vocabulary[i]."""
+    vocab: list[str] = []
+    for skills in task_priors.values():
+        for s in skills:
+            if s not in vocab:
+                vocab.append(s)
+    return vocab
