@@ -114,7 +114,10 @@ def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, lis
     elif priors_path.is_dir():
         files = [read_prior_file(p) for p in sorted(priors_path.glob("*.txt"))]
         if not files:
-            raise PriorFileError(f"No '*.txt' cognition-prior files in folder {priors_path}.")
+            raise PriorFileError(
+                f"No '*.txt' cognition-prior files in folder {priors_path}; for dataset task {tasks[0]!r} "
+                f"expected {priors_path / (slugify(tasks[0]) + '.txt')}."
+            )
     else:
         raise PriorFileError(
             f"Cognition priors not found at {priors_path}: pass --policy.priors_path=<file or folder> "

@@ -9,7 +9,8 @@ Observations follow LeRobot's conventions:
 
 The episode ends (terminated) once the block has stayed at the target for `hold_steps` consecutive steps;
 ``info["is_success"]`` is True from then on. Otherwise it is truncated after `max_episode_steps`.
-Fetch randomises the block and target positions from the reset seed. Optional perturbations for evaluation:
+Fetch randomises the block and target positions from the reset seed (redrawn while the block starts within
+10 cm of the target, so every episode needs all four skills). Optional perturbations for evaluation:
 Gaussian action noise (`action_noise`) and random pushes (`push_prob`: per step, the commanded motion is
 replaced by a random full-speed one).
 """
@@ -20,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+MIN_START_DISTANCE = 0.1  # metres between block and target at reset
 FETCH_TASK = "Pick up the block and place it at the target."
 FETCH_PRIORS = [
     "Move the gripper above the block.",
@@ -92,6 +94,12 @@ class FetchPickPlaceEnv(gym.Env):
         if seed is not None:
             self._rng = np.random.default_rng(seed + 1_000_003)
         raw, _ = self._env.reset(seed=seed)
+        # Fetch sometimes puts the target (almost) where the block already is: a "task" needing no skill.
+        # Redraw, deterministically from the seed, until the block must really be moved.
+        redraw = 0
+        while np.linalg.norm(raw["achieved_goal"] - raw["desired_goal"]) < MIN_START_DISTANCE:
+            redraw += 1
+            raw, _ = self._env.reset(seed=None if seed is None else seed + 7919 * redraw)
         self._steps = 0
         self._held = 0
         return self._obs(raw), {"is_success": False}

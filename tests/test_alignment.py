@@ -1,0 +1,84 @@
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from lerobot_casil.alignment import AlignmentError, align_dataset, monotonic_align, starts_to_labels
+from lerobot_casil.alignment.aligners import uniform_starts
+
+
+def brute_force(scores):
+    t, k = scores.shape
+    best, best_starts = -np.inf, None
+    for cut in itertools.combinations(range(1, t), k - 1):
+        starts = np.array((0, *cut))
+        total = scores[np.arange(t), starts_to_labels(starts, t)].sum()
+        if total > best:
+            best, best_starts = total, starts
+    return best_starts
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_monotonic_dp_is_optimal(seed):
+    rng = np.random.default_rng(seed)
+    scores = rng.normal(size=(9, 3))
+    assert np.array_equal(monotonic_align(scores), brute_force(scores))
+
+
+def test_dp_gives_k_nonempty_ordered_segments():
+    starts = monotonic_align(np.random.default_rng(0).normal(size=(50, 6)))
+    assert starts[0] == 0 and np.all(np.diff(starts) > 0) and starts[-1] < 50
+
+
+def test_too_short_episode_raises():
+    with pytest.raises(AlignmentError, match="3 frames"):
+        monotonic_align(np.zeros((3, 4)))
+    with pytest.raises(AlignmentError):
+        uniform_starts(3, 4)
+
+
+def _meta(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata("local/casil_fetch", root=root)
+    tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
+    return meta, tasks
+
+
+def frame_accuracy(alignment, root):
+    phases = json.loads((root / "expert_phases.json").read_text())
+    accs = []
+    for ep, starts in alignment.starts.items():
+        true = np.array(phases[str(ep)])
+        accs.append((starts_to_labels(np.array(starts), len(true)) == true).mean())
+    return float(np.mean(accs))
+
+
+def test_controller_em_finds_the_expert_phases(fetch_dataset):
+    from lerobot_casil.envs.fetch import FETCH_PRIORS, FETCH_TASK
+
+    meta, tasks = _meta(fetch_dataset)
+    priors = {FETCH_TASK: FETCH_PRIORS}
+    em = align_dataset(fetch_dataset, meta.features, tasks, priors, aligner="controller_em", use_cache=False)
+    uniform = align_dataset(fetch_dataset, meta.features, tasks, priors, aligner="uniform", use_cache=False)
+    assert frame_accuracy(em, fetch_dataset) > 0.9
+    assert frame_accuracy(em, fetch_dataset) > frame_accuracy(uniform, fetch_dataset)
+
+
+def test_cache_is_reused_and_invalidated_by_new_priors(fetch_dataset, tmp_path, monkeypatch):
+    import lerobot_casil.alignment as alignment_mod
+
+    monkeypatch.setenv("CASIL_CACHE_DIR", str(tmp_path))
+    meta, tasks = _meta(fetch_dataset)
+    task = tasks[0]
+    calls = []
+    real = alignment_mod.align_task
+    monkeypatch.setattr(alignment_mod, "align_task", lambda *a, **k: calls.append(1) or real(*a, **k))
+    priors = {task: ["A.", "B.", "C.", "D."]}
+    first = align_dataset(fetch_dataset, meta.features, tasks, priors)
+    second = align_dataset(fetch_dataset, meta.features, tasks, priors)
+    assert len(calls) == 1 and first.starts == second.starts
+    align_dataset(fetch_dataset, meta.features, tasks, {task: ["A.", "B.", "C."]})
+    assert len(calls) == 2
+    assert len(list(tmp_path.glob("*.json"))) == 2

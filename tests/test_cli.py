@@ -1,0 +1,62 @@
+"""End to end through LeRobot's own CLIs, in subprocesses, offline: train -> checkpoint -> resume -> eval."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+
+
+def run(args, timeout=600):
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    out = subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=env)
+    assert out.returncode == 0, f"{args[0]} failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
+    return out
+
+
+@pytest.fixture(scope="module")
+def train_run(fetch_dataset, tmp_path_factory):
+    out_dir = tmp_path_factory.mktemp("train") / "casil"
+    common = [
+        f"--dataset.root={fetch_dataset}",
+        "--dataset.repo_id=local/casil_fetch",
+        "--batch_size=16",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--log_freq=10",
+        "--save_freq=20",
+    ]
+    run([str(BIN / "lerobot-train"), "--policy.type=casil", "--policy.text_encoder=hashing",
+         f"--output_dir={out_dir}", "--steps=20", *common])
+    return out_dir
+
+
+def test_train_writes_a_complete_checkpoint(train_run):
+    ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
+    for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json"):
+        assert (ckpt / name).is_file(), name
+    config = json.loads((ckpt / "config.json").read_text())
+    assert config["type"] == "casil"
+    assert config["task_priors"]["Pick up the block and place it at the target."][0] == "Move the gripper above the block."
+
+
+def test_resume_continues_from_the_checkpoint(train_run):
+    cfg = train_run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    out = run([str(BIN / "lerobot-train"), f"--config_path={cfg}", "--resume=true", "--steps=40"])
+    assert (train_run / "checkpoints" / "000040").is_dir(), out.stderr[-2000:]
+    assert "step:30" in out.stderr + out.stdout or "step:40" in out.stderr + out.stdout
+
+
+def test_eval_reports_a_success_rate(train_run, tmp_path):
+    ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
+         "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={tmp_path}"])
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    assert info["overall"]["n_episodes"] == 2
