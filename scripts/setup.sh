@@ -4,17 +4,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# Print the absolute path of a Python 3.12 interpreter: python3.12 on PATH, else pyenv's 3.12.
 find_python() {
-  for cand in python3.12 "$(command -v pyenv >/dev/null 2>&1 && pyenv prefix 3.12 2>/dev/null)/bin/python" \
-              "$(command -v pyenv >/dev/null 2>&1 && pyenv root 2>/dev/null)"/versions/3.12*/bin/python; do
-    [ -n "$cand" ] || continue
-    if "$cand" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then
-      echo "$cand"; return 0
-    fi
-    if PYENV_VERSION=3.12 "$cand" -c 'import sys; assert sys.version_info[:2] == (3, 12)' >/dev/null 2>&1; then
-      echo "$cand"; return 0
-    fi
-  done
+  local probe='import sys; assert sys.version_info[:2] == (3, 12); print(sys.executable)'
+  python3.12 -c "$probe" 2>/dev/null && return 0
+  if command -v pyenv >/dev/null 2>&1; then
+    local prefix
+    prefix=$(pyenv prefix 3.12 2>/dev/null || true)
+    [ -n "$prefix" ] && "$prefix/bin/python" -c "$probe" 2>/dev/null && return 0
+    for cand in "$(pyenv root)"/versions/3.12*/bin/python; do
+      [ -x "$cand" ] && "$cand" -c "$probe" 2>/dev/null && return 0
+    done
+  fi
   return 1
 }
 

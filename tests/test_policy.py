@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,10 +91,9 @@ def test_save_and_reload_in_a_fresh_process_gives_identical_actions(trained, tmp
     (tmp_path / "stats.json").write_text(json.dumps(stats))
     script = f"""
 import json, numpy as np, torch, sys
-sys.path.insert(0, {str(tmp_path.parent)!r})
 from lerobot.policies.factory import get_policy_class
 import lerobot_policy_casil  # the plugin registers itself on import, as in lerobot-eval
-sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+sys.path.insert(0, {str(Path(__file__).parent)!r})
 from test_policy import _rollout
 class Meta: pass
 meta = Meta()
