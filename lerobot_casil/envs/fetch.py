@@ -86,7 +86,7 @@ class FetchPickPlaceEnv(gym.Env):
         agent, env_state = split_fetch_obs(raw)
         out = {"agent_pos": agent, "environment_state": env_state}
         if self.obs_type == "pixels_agent_pos":
-            out["pixels"] = self._env.render()
+            out["pixels"] = np.ascontiguousarray(self._env.render())  # MuJoCo returns a flipped view
         return out
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -121,7 +121,7 @@ class FetchPickPlaceEnv(gym.Env):
         return self._obs(raw), float(reward), success, truncated, {"is_success": success}
 
     def render(self):
-        return self._env.render()
+        return np.ascontiguousarray(self._env.render())
 
     def close(self):
         self._env.close()
