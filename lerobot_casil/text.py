@@ -73,11 +73,3 @@ def embed_texts(texts: list[str], encoder: str, hashing_dim: int = 256) -> torch
         return hashing_embed(texts, hashing_dim)
     return transformers_embed(texts, encoder)
 
-
-def text_embedding_dim(encoder: str, hashing_dim: int = 256) -> int:
-    if encoder == HASHING_ENCODER:
-        return hashing_dim
-    from transformers import AutoConfig
-
-    cfg = AutoConfig.from_pretrained(resolve_text_encoder(encoder))
-    return int(getattr(cfg, "hidden_size", None) or getattr(cfg, "d_model"))
