@@ -142,17 +142,16 @@ class CasILPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         if not config.task_priors:
-            self._read_priors(dataset_meta)
+            goal, opt = self._read_priors(dataset_meta)
         elif config.text_feature_dim <= 0:
             raise ValueError("config.task_priors is set but text_feature_dim is not: the checkpoint is incomplete.")
+        else:
+            # Placeholders of the right shape; the checkpoint's weights fill them.
+            goal = torch.zeros(len(config.task_priors), config.text_feature_dim)
+            opt = torch.zeros(len(option_vocabulary(config.task_priors)), config.text_feature_dim)
         self.tasks = list(config.task_priors)
         self.options = option_vocabulary(config.task_priors)
         self._build_task_tables()
-        if self._fresh_text_embeddings is None:
-            goal = torch.zeros(len(self.tasks), config.text_feature_dim)
-            opt = torch.zeros(len(self.options), config.text_feature_dim)
-        else:
-            goal, opt = self._fresh_text_embeddings
         # Persistent: saved in model.safetensors so inference needs no text model.
         self.register_buffer("goal_text_emb", goal)
         self.register_buffer("option_text_emb", opt)
@@ -172,8 +171,8 @@ class CasILPolicy(PreTrainedPolicy):
         self._warned_unknown_task = False
 
     # ------------------------------------------------------------------ setup
-    def _read_priors(self, dataset_meta) -> None:
-        """Fresh training run: read the prior files of the dataset's tasks and embed all texts once."""
+    def _read_priors(self, dataset_meta) -> tuple[Tensor, Tensor]:
+        """Fresh training run: read the dataset's prior files into the config; return (goal, option) embeddings."""
         if dataset_meta is None:
             raise ValueError(
                 "A new CasIL policy needs its training dataset (for the task strings and cognition priors). "
@@ -185,10 +184,8 @@ class CasILPolicy(PreTrainedPolicy):
         vocab = option_vocabulary(self.config.task_priors)
         emb = embed_texts(tasks + vocab, self.config.text_encoder)
         self.config.text_feature_dim = int(emb.shape[1])
-        self._fresh_text_embeddings = (emb[: len(tasks)].clone(), emb[len(tasks) :].clone())
         logger.info(f"CasIL priors: {self.config.task_priors}")
-
-    _fresh_text_embeddings = None
+        return emb[: len(tasks)].clone(), emb[len(tasks) :].clone()  # clones: safetensors refuses shared storage
 
     def _build_task_tables(self) -> None:
         k_max = max(len(s) for s in self.config.task_priors.values())
