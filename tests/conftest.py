@@ -5,10 +5,10 @@ import os
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from pathlib import Path  # noqa: E402
+from pathlib import Path
 
-import pytest  # noqa: E402
-import torch  # noqa: E402
+import pytest
+import torch
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -26,16 +26,80 @@ def fetch_dataset(tmp_path_factory) -> Path:
     return root
 
 
-def make_casil(root, **overrides):
-    """A fresh CasIL policy for the dataset at `root`, built the way lerobot-train builds it."""
+def make_any(policy_type: str, root, **overrides):
+    """A fresh policy of `policy_type` for the dataset at `root`, built the way lerobot-train builds it."""
+    from lerobot.configs import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
 
-    from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+    import lerobot_casil  # noqa: F401  (registers the policy types)
 
     meta = LeRobotDatasetMetadata("local/casil_fetch", root=root)
-    kwargs = {"device": "cpu", "text_encoder": "hashing", "push_to_hub": False, **overrides}
-    return make_policy(CasILConfig(**kwargs), ds_meta=meta), meta
+    kwargs = {"device": "cpu", "push_to_hub": False, **overrides}
+    return make_policy(PreTrainedConfig.get_choice_class(policy_type)(**kwargs), ds_meta=meta), meta
+
+
+def make_casil(root, **overrides):
+    """A fresh CasIL policy (with the weightless hashing text encoder) for the dataset at `root`."""
+    return make_any("casil", root, **{"text_encoder": "hashing", **overrides})
+
+
+def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None):
+    """Run `policy` on the Fetch env through its pre/post-processors.
+
+    Returns the actions (steps, action_dim) and, per step, `probe(policy)` (None when no probe is given).
+    """
+    import numpy as np
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.envs.fetch import FetchPickPlaceEnv
+
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
+    env = FetchPickPlaceEnv(obs_type=obs_type)
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    actions, probes = [], []
+    for _ in range(steps):
+        batch = preprocess_observation({k: v[None] for k, v in obs.items()})
+        batch["task"] = [env.task]
+        action = post(policy.select_action(pre(batch)))
+        actions.append(action.numpy()[0])
+        probes.append(probe(policy) if probe else None)
+        obs, *_ = env.step(action.numpy()[0])
+    return np.array(actions), probes
+
+
+def assert_reload_gives_identical_actions(policy, stats, tmp_path):
+    """Save `policy`, reload it in a fresh Python process (as lerobot-eval does), compare a rollout's actions."""
+    import json
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    policy.save_pretrained(tmp_path / "ckpt")
+    actions, _ = rollout(policy, stats)
+    np.save(tmp_path / "expected.npy", actions)
+    (tmp_path / "stats.json").write_text(
+        json.dumps({k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()})
+    )
+    script = f"""
+import json, sys
+import numpy as np
+from lerobot.policies.factory import get_policy_class
+import lerobot_policy_casil  # the plugin registers itself on import, as in lerobot-eval
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from conftest import rollout
+stats = {{k: {{s: np.array(v) for s, v in d.items()}} for k, d in json.load(open({str(tmp_path / "stats.json")!r})).items()}}
+policy = get_policy_class({policy.name!r}).from_pretrained({str(tmp_path / "ckpt")!r})
+actions, _ = rollout(policy, stats)
+expected = np.load({str(tmp_path / "expected.npy")!r})
+assert np.array_equal(actions, expected), np.abs(actions - expected).max()
+print("IDENTICAL")
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert "IDENTICAL" in out.stdout, out.stderr[-3000:]
 
 
 def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int = 0, lr: float = 1e-3):

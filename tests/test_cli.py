@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
 
 
 def run(args, timeout=600):
@@ -60,3 +61,19 @@ def test_eval_reports_a_success_rate(train_run, tmp_path):
     info = json.loads((tmp_path / "eval_info.json").read_text())
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
     assert info["overall"]["n_episodes"] == 2
+
+
+@pytest.mark.parametrize("policy_type", ["bc", "hbc"])
+def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fetch_dataset, tmp_path):
+    out_dir = tmp_path / policy_type
+    run([str(BIN / "lerobot-train"), f"--config_path={REPO / 'configs' / 'policy' / (policy_type + '.json')}", f"--output_dir={out_dir}",
+         f"--dataset.root={fetch_dataset}", "--dataset.repo_id=local/casil_fetch", "--steps=10", "--save_freq=10",
+         "--log_freq=5", "--batch_size=8"])
+    ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["type"] == policy_type
+    run([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=20"])
+    assert (out_dir / "checkpoints" / "000020").is_dir()
+    eval_dir = tmp_path / "eval"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
+         "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={eval_dir}"])
+    assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 2

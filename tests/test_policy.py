@@ -1,14 +1,10 @@
 """CasIL policy behaviour, in-process: learning, inference state, save/reload, documented errors."""
 
-import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import make_casil, train_steps
+from conftest import assert_reload_gives_identical_actions, make_casil, rollout, train_steps
 
 from lerobot_casil.alignment import AlignmentError
 from lerobot_casil.priors import PriorFileError
@@ -51,25 +47,8 @@ def test_without_cognition_loss_is_reported_not_optimized(fetch_dataset):
 
 
 def _rollout(policy, meta, steps=25, seed=3, obs_type="state"):
-    """Run `policy` on the Fetch env through the saved pre/post-processors; returns actions and skills."""
-    from lerobot.envs.utils import preprocess_observation
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_casil.envs.fetch import FetchPickPlaceEnv
-
-    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
-    env = FetchPickPlaceEnv(obs_type=obs_type)
-    obs, _ = env.reset(seed=seed)
-    policy.reset()
-    actions, skills = [], []
-    for _ in range(steps):
-        batch = preprocess_observation({k: v[None] for k, v in obs.items()})
-        batch["task"] = [env.task]
-        action = post(policy.select_action(pre(batch)))
-        actions.append(action.numpy()[0])
-        skills.append(policy.current_skill)
-        obs, *_ = env.step(action.numpy()[0])
-    return np.array(actions), skills
+    """Actions and active skill texts of a Fetch rollout."""
+    return rollout(policy, meta.stats, steps, seed, obs_type, probe=lambda p: p.current_skill)
 
 
 def test_select_action_walks_the_skill_chain_in_order(trained):
@@ -84,28 +63,7 @@ def test_select_action_walks_the_skill_chain_in_order(trained):
 
 def test_save_and_reload_in_a_fresh_process_gives_identical_actions(trained, tmp_path):
     policy, meta, _ = trained
-    policy.save_pretrained(tmp_path / "ckpt")
-    actions, _ = _rollout(policy, meta)
-    np.save(tmp_path / "expected.npy", actions)
-    stats = {k: {s: v.tolist() for s, v in d.items()} for k, d in meta.stats.items()}
-    (tmp_path / "stats.json").write_text(json.dumps(stats))
-    script = f"""
-import json, numpy as np, torch, sys
-from lerobot.policies.factory import get_policy_class
-import lerobot_policy_casil  # the plugin registers itself on import, as in lerobot-eval
-sys.path.insert(0, {str(Path(__file__).parent)!r})
-from test_policy import _rollout
-class Meta: pass
-meta = Meta()
-meta.stats = {{k: {{s: np.array(v) for s, v in d.items()}} for k, d in json.load(open({str(tmp_path / "stats.json")!r})).items()}}
-policy = get_policy_class("casil").from_pretrained({str(tmp_path / "ckpt")!r})
-actions, _ = _rollout(policy, meta)
-expected = np.load({str(tmp_path / "expected.npy")!r})
-assert np.array_equal(actions, expected), np.abs(actions - expected).max()
-print("IDENTICAL")
-"""
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
-    assert "IDENTICAL" in out.stdout, out.stderr[-3000:]
+    assert_reload_gives_identical_actions(policy, meta.stats, tmp_path)
 
 
 def test_missing_prior_file_is_a_clear_error(fetch_dataset, tmp_path):

@@ -22,15 +22,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F  # noqa: N812
-from torch import Tensor, nn
-
+import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_PREFIX
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
 
 from lerobot_casil.alignment import align_dataset
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
-from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder
+from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.sequence import (
+    CausalStepTransformer,
+    masked_action_loss,
+    push_history,
+    window_validity,
+)
+from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, PriorFileError, load_task_priors, option_vocabulary
 from lerobot_casil.text import embed_texts
 
@@ -96,26 +102,18 @@ class SkillPolicy(nn.Module):
         super().__init__()
         d = config.dim_model
         self.goal_proj = GLU(config.text_feature_dim, d)
-        self.pos = nn.Embedding(config.max_skill_steps, d)
-        layer = nn.TransformerEncoderLayer(
-            d, config.n_heads, config.dim_feedforward, config.dropout, batch_first=True, norm_first=True
+        self.body = CausalStepTransformer(
+            d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout,
+            window=config.history_length, max_steps=config.max_skill_steps,
         )
-        self.encoder = nn.TransformerEncoder(layer, config.n_layers, enable_nested_tensor=False)
-        self.norm = nn.LayerNorm(d)
         self.action_head = nn.Linear(d, action_dim)
         self.remaining_head = nn.Linear(d, 1)
-        w = config.history_length + 1
-        self.register_buffer("causal_mask", torch.triu(torch.ones(w, w, dtype=torch.bool), 1), persistent=False)
 
     def forward(
         self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor
     ) -> tuple[Tensor, Tensor]:
         """option (B, d), goal_text (B, Dt), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining) (B, W)."""
-        first = (option + self.goal_proj(goal_text))[:, None]
-        x = torch.cat([first, obs_tokens + self.pos(obs_steps)], dim=1)
-        pad = torch.cat([torch.zeros_like(obs_valid[:, :1]), ~obs_valid], dim=1)
-        # Every query can see the option token, so no attention row is fully masked.
-        h = self.norm(self.encoder(x, mask=self.causal_mask, src_key_padding_mask=pad)[:, 1:])
+        h = self.body(option + self.goal_proj(goal_text), obs_tokens, obs_valid, obs_steps)
         return self.action_head(h), self.remaining_head(h).squeeze(-1)
 
 
@@ -168,7 +166,7 @@ class CasILPolicy(PreTrainedPolicy):
         if dataset_meta is not None:
             self._setup_alignment(dataset_meta)
         self._state: _RolloutState | None = None
-        self._warned_unknown_task = False
+        self._task_ids = TaskResolver(self.tasks, "CasIL")
 
     # ------------------------------------------------------------------ setup
     def _read_priors(self, dataset_meta) -> tuple[Tensor, Tensor]:
@@ -178,7 +176,7 @@ class CasILPolicy(PreTrainedPolicy):
                 "A new CasIL policy needs its training dataset (for the task strings and cognition priors). "
                 "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained."
             )
-        tasks = _dataset_tasks(dataset_meta)
+        tasks = dataset_tasks(dataset_meta)
         path = self.config.priors_path or Path(dataset_meta.root) / DATASET_PRIORS_DIRNAME
         self.config.task_priors = load_task_priors(path, tasks)
         vocab = option_vocabulary(self.config.task_priors)
@@ -253,9 +251,6 @@ class CasILPolicy(PreTrainedPolicy):
         """(V, d): text embedding of each skill (GLU-projected) plus a learned per-option vector."""
         return self.option_proj(self.option_text_emb) + self.option_id_emb.weight
 
-    def _observations(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        return {k: v for k, v in batch.items() if k.startswith(OBS_PREFIX) and not k.endswith("_is_pad")}
-
     def _cognition(self, task, tokens, valid, steps, chain_len, option_emb):
         chain = option_emb[self.task_option_ids[task]]  # (B, K, d)
         return self.generator(
@@ -285,12 +280,9 @@ class CasILPolicy(PreTrainedPolicy):
 
         # Window of the last W frames; keep only those inside the current skill.
         frames = frame[:, None] + self.window_offsets  # (B, W) frame_index of each window slot
-        valid = frames >= start[:, None]
-        pad_key = next((k for k in batch if k.startswith(OBS_PREFIX) and k.endswith("_is_pad")), None)
-        if pad_key is not None:
-            valid = valid & ~batch[pad_key].bool()
+        valid = (frames >= start[:, None]) & window_validity(batch, b, cfg.history_length, index.device)
         steps = (frames - start[:, None]).clamp(0, cfg.max_skill_steps - 1)
-        tokens = self.obs_encoder(self._observations(batch), (b, cfg.history_length))
+        tokens = self.obs_encoder(observation_inputs(batch), (b, cfg.history_length))
 
         option_emb = self.option_embeddings()
         chain_len = pos
@@ -308,11 +300,8 @@ class CasILPolicy(PreTrainedPolicy):
             option_vec = onehot @ option_emb
         actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[task], tokens, valid, steps)
 
-        act_valid = valid & ~batch["action_is_pad"].bool() if "action_is_pad" in batch else valid
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
-        err = (actions - target).abs() if cfg.action_loss == "l1" else (actions - target) ** 2
-        mask = act_valid.unsqueeze(-1).float()
-        action_loss = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp(min=1.0)
+        action_loss = masked_action_loss(actions, target, valid, cfg.action_loss)
         remaining = torch.log1p((end[:, None] - 1 - frames).clamp(min=0).float())
         remaining_loss = (((log_remaining - remaining) ** 2) * valid.float()).sum() / valid.float().sum().clamp(min=1.0)
 
@@ -333,26 +322,6 @@ class CasILPolicy(PreTrainedPolicy):
         """Forget the option chain, the active skill and its history (call at every episode start)."""
         self._state = None
 
-    def _task_ids(self, batch: dict, b: int, device) -> Tensor:
-        tasks = batch.get("task")
-        if isinstance(tasks, str):
-            tasks = [tasks] * b
-        if not tasks:
-            tasks = [""] * b
-        ids = []
-        for t in tasks:
-            if t in self.config.task_priors:
-                ids.append(self.tasks.index(t))
-            elif len(self.tasks) == 1:
-                # Documented fallback: a single-task policy runs its one task whatever the env calls it.
-                if not self._warned_unknown_task:
-                    logger.warning(f"Unknown task {t!r}; using the policy's only task {self.tasks[0]!r}.")
-                    self._warned_unknown_task = True
-                ids.append(0)
-            else:
-                raise ValueError(f"Unknown task {t!r}. This CasIL policy knows the tasks: {self.tasks}")
-        return torch.tensor(ids, dtype=torch.long, device=device)
-
     def _new_state(self, b: int, task: Tensor) -> _RolloutState:
         dev, w, d = task.device, self.config.history_length, self.config.dim_model
         zeros = torch.zeros(b, dtype=torch.long, device=dev)
@@ -371,7 +340,7 @@ class CasILPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the skill state."""
         cfg = self.config
-        obs = self._observations(batch)
+        obs = observation_inputs(batch)
         b = next(iter(obs.values())).shape[0]
         device = next(iter(obs.values())).device
         if self._state is None or self._state.history.shape[0] != b:
@@ -383,10 +352,8 @@ class CasILPolicy(PreTrainedPolicy):
         new = st.need_new
         st.elapsed = torch.where(new, 0, st.elapsed)
         st.history_len = torch.where(new, 0, st.history_len)
-        st.history = torch.cat([st.history[:, 1:], token[:, None]], dim=1)
-        st.history_len = (st.history_len + 1).clamp(max=w)
+        st.history, st.history_len, valid = push_history(st.history, st.history_len, token)
         slots = torch.arange(w, device=device)
-        valid = slots[None] >= (w - st.history_len)[:, None]
         steps = (st.elapsed[:, None] - (w - 1 - slots)[None]).clamp(0, cfg.max_skill_steps - 1)
 
         option_emb = self.option_embeddings()
@@ -431,10 +398,3 @@ class CasILPolicy(PreTrainedPolicy):
         """Text of the skill env 0 is executing, or None before the first step."""
         skills = self.current_skills()
         return skills[0]["text"] if skills else None
-
-
-def _dataset_tasks(dataset_meta) -> list[str]:
-    if dataset_meta.tasks is None or len(dataset_meta.tasks) == 0:
-        raise ValueError(f"The dataset at {dataset_meta.root} has no tasks.")
-    ordered = sorted(((int(r.task_index), t) for t, r in dataset_meta.tasks.iterrows()))
-    return [t for _, t in ordered]

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import torch
+from lerobot.utils.constants import OBS_ENV_STATE, OBS_PREFIX, OBS_STATE
 from torch import Tensor, nn
 
-from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
+
+def observation_inputs(batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The observation tensors of a batch, without LeRobot's `*_is_pad` masks."""
+    return {k: v for k, v in batch.items() if k.startswith(OBS_PREFIX) and not k.endswith("_is_pad")}
 
 
 class GLU(nn.Module):

@@ -1,0 +1,94 @@
+"""BC: flat behavioural cloning, the paper's first baseline.
+
+A causal transformer over the last `history_length` observations of the episode (each encoded by the same
+`ObservationEncoder` CasIL uses), with a learned task embedding as its first token, regresses the action at
+every step of the window. No skills, no option, no cognition priors.
+"""
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
+
+from lerobot_casil.policies.bc.configuration_bc import BCConfig
+from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.sequence import (
+    CausalStepTransformer,
+    masked_action_loss,
+    push_history,
+    window_validity,
+)
+from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
+
+
+class BCPolicy(PreTrainedPolicy):
+    config_class = BCConfig
+    name = "bc"
+
+    def __init__(self, config: BCConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        if not config.tasks:
+            if dataset_meta is None:
+                raise ValueError(
+                    "A new BC policy needs its training dataset (for the task strings). Train it with "
+                    "lerobot-train, or load a trained one with --policy.path / from_pretrained."
+                )
+            config.tasks = dataset_tasks(dataset_meta)
+        d, w = config.dim_model, config.history_length
+        self.obs_encoder = ObservationEncoder(config)
+        self.task_emb = nn.Embedding(len(config.tasks), d)
+        # Positions are window slots (0 = oldest, W-1 = now), the same in training and at run time.
+        self.body = CausalStepTransformer(
+            d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout, window=w, max_steps=w
+        )
+        self.action_head = nn.Linear(d, config.action_feature.shape[0])
+        self.register_buffer("slot_steps", torch.arange(w), persistent=False)
+        self._task_ids = TaskResolver(config.tasks, "BC")
+        self.reset()
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def _actions(self, task: Tensor, tokens: Tensor, valid: Tensor) -> Tensor:
+        steps = self.slot_steps.expand(tokens.shape[0], -1)
+        return self.action_head(self.body(self.task_emb(task), tokens, valid, steps))
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        w = self.config.history_length
+        target = batch[ACTION]
+        b = target.shape[0]
+        target = target.reshape(b, w, -1)
+        valid = window_validity(batch, b, w, target.device)
+        tokens = self.obs_encoder(observation_inputs(batch), (b, w))
+        actions = self._actions(self._task_ids(batch, b, target.device), tokens, valid)
+        loss = masked_action_loss(actions, target, valid, self.config.action_loss)
+        return loss, {"action_loss": loss.item()}
+
+    def reset(self):
+        """Forget the observation history (call at every episode start)."""
+        self._history: Tensor | None = None
+        self._history_len: Tensor | None = None
+        self._task: Tensor | None = None
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One closed-loop step for every env in the batch: (B, 1, action_dim)."""
+        obs = observation_inputs(batch)
+        first = next(iter(obs.values()))
+        b, device = first.shape[0], first.device
+        if self._history is None or self._history.shape[0] != b:
+            w, d = self.config.history_length, self.config.dim_model
+            self._history = torch.zeros(b, w, d, device=device)
+            self._history_len = torch.zeros(b, dtype=torch.long, device=device)
+            self._task = self._task_ids(batch, b, device)
+        token = self.obs_encoder(obs, (b,))
+        self._history, self._history_len, valid = push_history(self._history, self._history_len, token)
+        return self._actions(self._task, self._history, valid)[:, -1:]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The next action (B, action_dim), decided afresh at every step (closed loop)."""
+        self.eval()
+        return self.predict_action_chunk(batch)[:, 0]

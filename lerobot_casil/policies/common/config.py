@@ -1,0 +1,112 @@
+"""Settings every policy of this package shares, so CasIL and its baselines differ only where they should."""
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+
+
+@dataclass
+class CommonPolicyConfig(PreTrainedConfig):
+    """Observation encoders, transformer sizes, action loss and the Adam + warm-up/cosine training preset.
+
+    Not a policy type itself: `CasILConfig`, `BCConfig` and `HBCConfig` extend it.
+
+    Args:
+        history_length: Steps of observation (and action) history each training sample carries: the current
+            step plus `history_length - 1` earlier ones. Each policy documents how it uses them.
+        dim_model: Width of every token and hidden layer.
+        n_heads: Attention heads of the transformers.
+        n_layers: Layers of each transformer (or MLP, for H-BC).
+        dim_feedforward: Feed-forward width inside the transformer layers.
+        image_embed_dim: Width of each camera's image embedding.
+        vision_backbone: "cnn" (a small 4-layer CNN trained from scratch) or a torchvision ResNet name
+            ("resnet18", ...), initialised randomly (no weights are downloaded).
+        dropout: Dropout in the transformers and encoders.
+        action_loss: "mse" or "l1" regression of the (normalised) actions; H-BC uses a Gaussian likelihood.
+        optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
+        scheduler_warmup_steps / scheduler_decay_steps / scheduler_decay_lr: Linear warm-up then cosine decay.
+    """
+
+    n_obs_steps: int = 1
+    history_length: int = 8
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.MEAN_STD,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ENV": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    dim_model: int = 128
+    n_heads: int = 4
+    n_layers: int = 2
+    dim_feedforward: int = 512
+    image_embed_dim: int = 128
+    vision_backbone: str = "cnn"
+    dropout: float = 0.1
+    action_loss: str = "mse"
+
+    optimizer_lr: float = 5e-4
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 10
+    scheduler_decay_steps: int = 30_000
+    scheduler_decay_lr: float = 5e-5
+
+    def __post_init__(self):
+        super().__post_init__()
+        name = type(self).__name__
+        if self.history_length < 1:
+            raise ValueError(f"{name}: history_length must be >= 1, got {self.history_length}")
+        if self.n_obs_steps != 1:
+            raise ValueError(f"{name} reads its history through `history_length`; n_obs_steps must be 1.")
+        if self.dim_model % self.n_heads != 0:
+            raise ValueError(f"{name}: dim_model ({self.dim_model}) must be divisible by n_heads ({self.n_heads})")
+        if self.n_layers < 1:
+            raise ValueError(f"{name}: n_layers must be >= 1, got {self.n_layers}")
+        if self.action_loss not in ("mse", "l1"):
+            raise ValueError(f"{name}: action_loss must be 'mse' or 'l1', got {self.action_loss!r}")
+        if self.vision_backbone != "cnn" and not self.vision_backbone.startswith("resnet"):
+            raise ValueError(
+                f"{name}: vision_backbone must be 'cnn' or a torchvision ResNet, got {self.vision_backbone!r}"
+            )
+
+    def validate_features(self) -> None:
+        name = type(self).__name__.removesuffix("Config")
+        if self.action_feature is None:
+            raise ValueError(f"{name} needs an 'action' output feature.")
+        if not (self.robot_state_feature or self.env_state_feature or self.image_features):
+            raise ValueError(
+                f"{name} needs at least one of observation.state, observation.environment_state or an image input."
+            )
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+        )
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.history_length, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(1 - self.history_length, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

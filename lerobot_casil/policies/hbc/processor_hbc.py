@@ -1,0 +1,18 @@
+"""Pre/post-processing for H-BC: LeRobot's standard rename -> batch -> device -> normalize pipeline and its inverse."""
+
+from typing import Any
+
+import torch
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline, make_default_pre_post_processors
+
+from .configuration_hbc import HBCConfig
+
+
+def make_hbc_pre_post_processors(
+    config: HBCConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    return make_default_pre_post_processors(config, dataset_stats, normalizer_device=config.device)
