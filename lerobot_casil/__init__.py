@@ -1,7 +1,8 @@
 """lerobot_casil: CasIL skill imitation learning as a LeRobot plugin.
 
 Importing this package registers with LeRobot the policy types `casil`, `bc` (flat behavioural cloning) and
-`hbc` (hierarchical behavioural cloning via EM), and the env type `casil_fetch`.
+`hbc` (hierarchical behavioural cloning via EM), and the env types `casil_kitchen`, `casil_fetch` and
+`casil_maze`.
 """
 
 from lerobot_casil.envs import configs as _env_configs  # noqa: F401

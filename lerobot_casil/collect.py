@@ -22,9 +22,9 @@ import json
 import os
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -41,7 +41,6 @@ class EnvSpec:
     task: str
     priors: list[str]
     fps: int
-    max_steps: int
     robot_type: str
 
 
@@ -57,12 +56,39 @@ def _fetch_spec(images: bool, image_size: int, expert_noise: float, seed: int) -
         task=FETCH_TASK,
         priors=FETCH_PRIORS,
         fps=25,
-        max_steps=50,
         robot_type="fetch",
     )
 
 
-ENVS = {"fetch": _fetch_spec}
+def _maze_spec(images: bool, image_size: int, expert_noise: float, seed: int) -> EnvSpec:
+    from lerobot_casil.envs.maze import MAZE_PRIORS, MAZE_TASK, MazeTourEnv
+    from lerobot_casil.experts.maze import MazeExpert
+
+    return EnvSpec(
+        make_env=lambda: MazeTourEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size),
+        make_expert=lambda: MazeExpert(action_noise=expert_noise, seed=seed),
+        task=MAZE_TASK,
+        priors=MAZE_PRIORS,
+        fps=50,
+        robot_type="point_maze",
+    )
+
+
+def _kitchen_spec(images: bool, image_size: int, expert_noise: float, seed: int) -> EnvSpec:
+    from lerobot_casil.envs.kitchen import KITCHEN_PRIORS, KITCHEN_TASK, KitchenEnv
+    from lerobot_casil.experts.kitchen import KitchenExpert
+
+    return EnvSpec(
+        make_env=lambda: KitchenEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size),
+        make_expert=lambda: KitchenExpert(action_noise=expert_noise, seed=seed),
+        task=KITCHEN_TASK,
+        priors=KITCHEN_PRIORS,
+        fps=12,
+        robot_type="franka",
+    )
+
+
+ENVS = {"fetch": _fetch_spec, "kitchen": _kitchen_spec, "maze": _maze_spec}
 
 
 def dataset_features(env, images: bool) -> dict:

@@ -66,7 +66,8 @@ def test_eval_reports_a_success_rate(train_run, tmp_path):
 @pytest.mark.parametrize("policy_type", ["bc", "hbc"])
 def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fetch_dataset, tmp_path):
     out_dir = tmp_path / policy_type
-    run([str(BIN / "lerobot-train"), f"--config_path={REPO / 'configs' / 'policy' / (policy_type + '.json')}", f"--output_dir={out_dir}",
+    config = REPO / "configs" / "policy" / f"{policy_type}.json"
+    run([str(BIN / "lerobot-train"), f"--config_path={config}", f"--output_dir={out_dir}",
          f"--dataset.root={fetch_dataset}", "--dataset.repo_id=local/casil_fetch", "--steps=10", "--save_freq=10",
          "--log_freq=5", "--batch_size=8"])
     ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
@@ -77,3 +78,25 @@ def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fet
     run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
          "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={eval_dir}"])
     assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
+
+
+@pytest.mark.parametrize("env_name", ["kitchen", "maze"])
+def test_lerobot_eval_runs_a_trained_policy_on_every_benchmark_env(env_name, tmp_path):
+    from conftest import make_any, train_steps
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.collect import collect
+
+    root = tmp_path / "data"
+    collect(env_name, 2, root, f"local/casil_{env_name}", seed=3, progress=False)
+    policy, meta = make_any("bc", root, history_length=4)
+    train_steps(policy, meta, root, steps=3, batch_size=8)
+    ckpt = tmp_path / "ckpt"
+    policy.save_pretrained(ckpt)
+    for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
+        processor.save_pretrained(ckpt)
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env_name}", "--env.episode_length=20",
+         "--eval.n_episodes=2", "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}"])
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0

@@ -3,44 +3,67 @@ import json
 import numpy as np
 import pytest
 
-from lerobot_casil.collect import PHASES_FILENAME, collect
+from pathlib import Path
+
+from lerobot_casil.collect import ENVS, PHASES_FILENAME, collect
 from lerobot_casil.envs.fetch import FETCH_PRIORS, FETCH_TASK
+from lerobot_casil.envs.kitchen import KITCHEN_PRIORS, KITCHEN_TASK
+from lerobot_casil.envs.maze import MAZE_PRIORS, MAZE_TASK
 from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors
 
+REPO = Path(__file__).resolve().parents[1]
+# env -> (state dim, environment-state dim, action dim, task, priors)
+EXPECTED = {
+    "fetch": (10, 18, 4, FETCH_TASK, FETCH_PRIORS),
+    "kitchen": (18, 21, 9, KITCHEN_TASK, KITCHEN_PRIORS),
+    "maze": (4, 8, 2, MAZE_TASK, MAZE_PRIORS),
+}
 
-@pytest.fixture(scope="module")
-def two_episodes(tmp_path_factory):
-    root = tmp_path_factory.mktemp("collect") / "fetch2"
-    summary = collect("fetch", 2, root, "local/fetch2", seed=5, progress=False)
-    return root, summary
+
+@pytest.fixture(scope="module", params=sorted(EXPECTED))
+def two_episodes(request, tmp_path_factory):
+    env = request.param
+    root = tmp_path_factory.mktemp("collect") / f"{env}2"
+    summary = collect(env, 2, root, f"local/{env}2", seed=5, progress=False)
+    return env, root, summary
 
 
 def test_collected_dataset_loads_with_features_task_priors_and_phases(two_episodes):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root, summary = two_episodes
-    ds = LeRobotDataset("local/fetch2", root=root)
+    env, root, summary = two_episodes
+    state_dim, env_dim, action_dim, task, priors = EXPECTED[env]
+    ds = LeRobotDataset(f"local/{env}2", root=root)
     assert ds.num_episodes == 2
-    for key, shape in [("observation.state", (10,)), ("observation.environment_state", (18,)), ("action", (4,))]:
-        assert tuple(ds.meta.features[key]["shape"]) == shape
-    assert ds[0]["task"] == FETCH_TASK
-    assert load_task_priors(root / DATASET_PRIORS_DIRNAME, [FETCH_TASK]) == {FETCH_TASK: FETCH_PRIORS}
+    shapes = [("observation.state", state_dim), ("observation.environment_state", env_dim), ("action", action_dim)]
+    for key, dim in shapes:
+        assert tuple(ds.meta.features[key]["shape"]) == (dim,)
+    assert ds[0]["task"] == task
+    assert load_task_priors(root / DATASET_PRIORS_DIRNAME, [task]) == {task: priors}
     phases = json.loads((root / PHASES_FILENAME).read_text())
     lengths = [int(x) for x in ds.meta.episodes["length"]]
     assert [len(phases[str(i)]) for i in range(2)] == lengths
     for i in range(2):
         p = np.array(phases[str(i)])
-        assert p[0] == 0 and np.all(np.diff(p) >= 0) and p[-1] == 3  # all four phases, in order
+        # every skill, in order, each phase a contiguous run
+        assert p[0] == 0 and np.all(np.diff(p) >= 0) and p[-1] == len(priors) - 1
+        assert set(np.diff(p).tolist()) <= {0, 1}
     assert summary["rejection_rate"] < 0.5
+
+
+@pytest.mark.parametrize("env", sorted(ENVS))
+def test_the_repo_keeps_the_canonical_prior_file_of_every_env(env):
+    task, priors = EXPECTED[env][3:]
+    assert load_task_priors(REPO / "configs" / "priors", [task])[task] == priors
 
 
 def test_same_arguments_give_the_same_data(two_episodes, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root, _ = two_episodes
-    collect("fetch", 2, tmp_path / "again", "local/fetch2", seed=5, progress=False)
-    a = LeRobotDataset("local/fetch2", root=root)
-    b = LeRobotDataset("local/fetch2", root=tmp_path / "again")
+    env, root, _ = two_episodes
+    collect(env, 2, tmp_path / "again", f"local/{env}2", seed=5, progress=False)
+    a = LeRobotDataset(f"local/{env}2", root=root)
+    b = LeRobotDataset(f"local/{env}2", root=tmp_path / "again")
     assert len(a) == len(b)
     assert np.array_equal(
         np.stack([a[i]["action"].numpy() for i in range(len(a))]),
@@ -69,9 +92,20 @@ def test_failed_collection_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_env_passes_gymnasium_checker():
+@pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos"])
+@pytest.mark.parametrize("env_type", ["casil_fetch", "casil_kitchen", "casil_maze"])
+def test_env_passes_gymnasium_checker_and_renders(env_type, obs_type):
     from gymnasium.utils.env_checker import check_env
+    from lerobot.envs.configs import EnvConfig
 
-    from lerobot_casil.envs.fetch import FetchPickPlaceEnv
+    import lerobot_casil  # noqa: F401  (registers the env types)
 
-    check_env(FetchPickPlaceEnv(), skip_render_check=True)
+    config = EnvConfig.get_choice_class(env_type)(obs_type=obs_type, image_size=32)
+    env = config.make_one()
+    check_env(env, skip_render_check=True)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.flags["C_CONTIGUOUS"]
+    obs, info = env.reset(seed=0)
+    assert set(obs) == set(config.features) - {"action"} and info["is_success"] is False
+    assert env.task  # the goal text LeRobot reads
+    env.close()

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
+
+from lerobot_casil.envs.base import BenchmarkEnv
 
 MIN_START_DISTANCE = 0.1  # metres between block and target at reset
 FETCH_TASK = "Pick up the block and place it at the target."
@@ -38,7 +39,7 @@ def split_fetch_obs(obs: dict) -> tuple[np.ndarray, np.ndarray]:
     return agent.astype(np.float32), env_state.astype(np.float32)
 
 
-class FetchPickPlaceEnv(gym.Env):
+class FetchPickPlaceEnv(BenchmarkEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(
@@ -51,43 +52,22 @@ class FetchPickPlaceEnv(gym.Env):
         action_noise: float = 0.0,
         push_prob: float = 0.0,
     ):
-        if obs_type not in ("state", "pixels_agent_pos"):
-            raise ValueError(f"obs_type must be 'state' or 'pixels_agent_pos', got {obs_type!r}")
+        super().__init__(FETCH_TASK, obs_type, image_size, render_mode, max_episode_steps, action_noise, push_prob)
         import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
-        self.obs_type = obs_type
-        self.render_mode = render_mode
-        self.image_size = image_size
-        self._max_episode_steps = max_episode_steps
         self.hold_steps = hold_steps
-        self.action_noise = action_noise
-        self.push_prob = push_prob
-        self.task = FETCH_TASK
-        self.task_description = FETCH_TASK
         self._env = gym.make(
             "FetchPickAndPlace-v4", render_mode="rgb_array", width=image_size, height=image_size
         ).unwrapped
-        obs_spaces = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (10,), np.float32),
-            "environment_state": spaces.Box(-np.inf, np.inf, (18,), np.float32),
-        }
-        if obs_type == "pixels_agent_pos":
-            obs_spaces["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        self.observation_space = spaces.Dict(obs_spaces)
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self._rng = np.random.default_rng()
-        self._steps = 0
+        self._init_spaces(state_dim=10, env_dim=18, action_dim=4)
         self._held = 0
         self.raw_obs: dict | None = None  # the wrapped env's own observation, for scripted experts
 
     def _obs(self, raw: dict) -> dict:
         self.raw_obs = raw
         agent, env_state = split_fetch_obs(raw)
-        out = {"agent_pos": agent, "environment_state": env_state}
-        if self.obs_type == "pixels_agent_pos":
-            out["pixels"] = np.ascontiguousarray(self._env.render())  # MuJoCo returns a flipped view
-        return out
+        return self._observation(agent, env_state)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -105,23 +85,10 @@ class FetchPickPlaceEnv(gym.Env):
         return self._obs(raw), {"is_success": False}
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64).reshape(4)
-        if self.push_prob > 0 and self._rng.random() < self.push_prob:
-            action = action.copy()
-            action[:3] = self._rng.uniform(-1, 1, 3)
-        if self.action_noise > 0:
-            action = action + self._rng.normal(0, self.action_noise, 4)
-        action = np.clip(action, -1.0, 1.0)
-        raw, reward, _, _, info = self._env.step(action)
+        raw, reward, _, _, info = self._env.step(self.perturb(action, pushed_dims=3))  # pushes move the gripper
         self._steps += 1
         at_goal = bool(info.get("is_success", 0.0))
         self._held = self._held + 1 if at_goal else 0
         success = self._held >= self.hold_steps
         truncated = (not success) and self._steps >= self._max_episode_steps
         return self._obs(raw), float(reward), success, truncated, {"is_success": success}
-
-    def render(self):
-        return np.ascontiguousarray(self._env.render())
-
-    def close(self):
-        self._env.close()

@@ -1,0 +1,218 @@
+"""Scripted Franka-kitchen expert: differential inverse kinematics through per-subtask waypoints.
+
+Each subtask is a short list of segments (move above/in front of a handle, approach, close the gripper, pull or
+push along the motion the object allows, retreat). A segment gives an end-effector target (position and
+orientation) that is re-computed every step from the simulator state, and a test that ends it. The action
+is the damped least-squares joint step J^+ dx towards the target (7 arm joints; joints that would cross a
+limit are dropped and the step re-solved), scaled to the env's joint-velocity action. The env's actions are
+position-servo targets relative to the current joints and the arm moves about half the commanded amount per
+step, so the command is doubled. Joint-space segments move the arm back to its start pose between subtasks,
+which keeps later targets reachable.
+
+The expert reads the simulator (`env.raw_obs["model"]`, `["data"]`) and reports its phase: the subtask it is
+working on, 0..3 in the order microwave, kettle, light switch, slide cabinet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+ACTION_PER_RAD = 1.0 / 0.16  # the env maps action 1.0 to a 0.16 rad joint-target step (2 rad/s x 80 ms)
+SERVO_GAIN = 2.0  # the position servo reaches about half of the commanded step
+OPEN, CLOSED = 1.0, -1.0
+MICROWAVE_HINGE = np.array([-1.128, 0.455, 1.792])
+MICROWAVE_QPOS, SLIDE_QPOS, LIGHT_QPOS = 22, 19, 17
+KETTLE_XY = slice(23, 25)
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of the rotation taking `current` to `target` (both 3x3)."""
+    import mujoco
+
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (target @ current.T).reshape(-1))
+    if quat[0] < 0:
+        quat = -quat
+    vel = np.zeros(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel
+
+
+@dataclass
+class Segment:
+    """One piece of a subtask: where the end effector goes, how the gripper is set, when it is done."""
+
+    target: Callable[[], tuple[np.ndarray, np.ndarray]] | None  # () -> (position, rotation); None: joint move
+    grip: float
+    done: Callable[[], bool]
+    max_steps: int
+    speed: float = 0.05  # largest end-effector step per env step (m)
+
+
+class KitchenExpert:
+    num_phases = 4
+
+    def __init__(self, action_noise: float = 0.0, seed: int | None = None):
+        self.action_noise = action_noise
+        self.rng = np.random.default_rng(seed)
+        self.reset()
+
+    def reset(self):
+        self._model = None
+        self._plan: list[tuple[int, Segment]] = []
+        self._index = 0
+        self._steps_in_segment = 0
+
+    # ------------------------------------------------------------------ simulator access
+    def _bind(self, model, data) -> None:
+        import mujoco
+
+        self._model, self._data = model, data
+        self._mj = mujoco
+        self._ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
+        self._lo = model.jnt_range[:7, 0]
+        self._hi = model.jnt_range[:7, 1]
+        self._home = data.qpos[:7].copy()
+        self._rot0 = data.site_xmat[self._ee].reshape(3, 3).copy()
+        self._plan = self._make_plan()
+
+    def _site(self, name: str) -> np.ndarray:
+        sid = self._mj.mj_name2id(self._model, self._mj.mjtObj.mjOBJ_SITE, name)
+        return self._data.site_xpos[sid].copy()
+
+    def _ee_pos(self) -> np.ndarray:
+        return self._data.site_xpos[self._ee].copy()
+
+    def _near(self, point: Callable[[], np.ndarray], tol: float) -> Callable[[], bool]:
+        return lambda: np.linalg.norm(self._ee_pos() - point()) < tol
+
+    # ------------------------------------------------------------------ the plan
+    def _make_plan(self) -> list[tuple[int, Segment]]:
+        q = self._data.qpos
+        r0 = self._rot0
+        fixed = lambda p: (lambda: (np.asarray(p, float), r0))  # noqa: E731
+        plan: list[tuple[int, Segment]] = []
+
+        # 0: microwave. Grasp the vertical handle, pull it round the hinge while turning the gripper with the door.
+        handle0 = self._site("microhandle_site")
+        radius = handle0 - MICROWAVE_HINGE
+
+        def on_arc(lead: float):
+            angle = q[MICROWAVE_QPOS] - lead
+            return MICROWAVE_HINGE + _rot_z(angle) @ radius + np.array([0.0, -0.005, 0.0]), _rot_z(angle) @ r0
+
+        pre = handle0 + [0.0, -0.12, 0.0]
+        grasp = handle0 + [0.0, -0.005, 0.0]
+        plan += [
+            (0, Segment(fixed(pre), OPEN, self._near(lambda: pre, 0.02), 40)),
+            (0, Segment(fixed(grasp), OPEN, self._near(lambda: grasp, 0.008), 30, 0.02)),
+            (0, Segment(fixed(grasp), CLOSED, lambda: False, 4)),
+            (0, Segment(lambda: on_arc(0.12), CLOSED, lambda: q[MICROWAVE_QPOS] < -0.55, 30, 0.02)),
+            (0, Segment(lambda: on_arc(0.0), OPEN, lambda: False, 3)),
+            (0, Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN,
+                        lambda: False, 8)),
+        ]
+        # 1: kettle. Push it from the front, low on its body, towards the back (top) burner, with the fingers open
+        # (a wider contact that keeps it from spinning).
+        kz = 1.70
+        kx = float(q[23])  # push straight back along y from the kettle's start x: following its x makes it spin
+
+        def behind_kettle():
+            return np.array([kx, q[24] - 0.13, kz]), r0
+
+        plan += [
+            (1, Segment(None, OPEN, self._home_reached(0.15), 20)),
+            (1, Segment(fixed([kx, 0.12, kz + 0.1]), OPEN, self._near(lambda: np.array([kx, 0.12, kz + 0.1]), 0.03),
+                        30)),
+            (1, Segment(fixed([kx, 0.17, kz]), OPEN, self._near(lambda: np.array([kx, 0.17, kz]), 0.02), 20)),
+            (1, Segment(behind_kettle, OPEN, lambda: q[24] > 0.64, 60, 0.03)),
+            (1, Segment(lambda: (self._ee_pos() + [0.0, -0.1, 0.05], r0), OPEN, lambda: False, 5)),
+        ]
+        # 2: light switch. Roll the open gripper so its fingers straddle the lever above and below, push it left.
+        light = self._site("light_site") + [0.0, 0.01, 0.0]
+        rolled = _rot_y(np.pi / 2) @ r0
+        at = lambda p: (lambda: (np.asarray(p, float), rolled))  # noqa: E731
+        plan += [
+            (2, Segment(None, OPEN, self._home_reached(0.1), 25)),
+            (2, Segment(at(light + [0.08, -0.12, 0.0]), OPEN,
+                        self._near(lambda: light + [0.08, -0.12, 0.0], 0.02), 40)),
+            (2, Segment(at(light + [0.06, 0.0, 0.0]), OPEN, self._near(lambda: light + [0.06, 0.0, 0.0], 0.02),
+                        15, 0.02)),
+            (2, Segment(at(light + [-0.12, 0.0, 0.0]), OPEN, lambda: q[LIGHT_QPOS] < -0.6, 40, 0.02)),
+            (2, Segment(lambda: (self._ee_pos() + [0.0, -0.1, 0.0], rolled), OPEN, lambda: False, 4)),
+        ]
+        # 3: slide cabinet. Push the handle from its left side to the right.
+        slide = self._site("slide_site")
+        plan += [
+            (3, Segment(fixed(slide + [-0.09, -0.1, 0.0]), CLOSED,
+                        self._near(lambda: slide + [-0.09, -0.1, 0.0], 0.02), 40)),
+            (3, Segment(fixed(slide + [-0.07, 0.0, 0.0]), CLOSED, self._near(lambda: slide + [-0.07, 0.0, 0.0], 0.01),
+                        30, 0.02)),
+            (3, Segment(fixed(slide + [0.32, 0.0, 0.0]), CLOSED, lambda: q[SLIDE_QPOS] > 0.35, 60, 0.03)),
+        ]
+        return plan
+
+    def _home_reached(self, tol: float) -> Callable[[], bool]:
+        return lambda: float(np.abs(self._data.qpos[:7] - self._home).max()) < tol
+
+    # ------------------------------------------------------------------ control
+    def _ik_step(self, position: np.ndarray, rotation: np.ndarray, speed: float) -> np.ndarray:
+        mj, m, d = self._mj, self._model, self._data
+        dp = position - self._ee_pos()
+        dist = np.linalg.norm(dp)
+        if dist > speed:
+            dp *= speed / dist
+        rot_err = np.clip(_rotation_error(rotation, d.site_xmat[self._ee].reshape(3, 3)), -0.1, 0.1)
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mj.mj_jacSite(m, d, jp, jr, self._ee)
+        jac = np.vstack([jp[:, :7], 0.5 * jr[:, :7]])
+        err = np.concatenate([dp, 0.5 * rot_err])
+        qpos = d.qpos[:7]
+        active = np.ones(7, dtype=bool)
+        dq = np.zeros(7)
+        for _ in range(3):  # drop joints that would cross a limit, re-solve with the others
+            ja = jac[:, active]
+            dq = np.zeros(7)
+            dq[active] = ja.T @ np.linalg.solve(ja @ ja.T + 1e-4 * np.eye(6), err)
+            blocked = ((qpos + dq) < self._lo + 0.02) | ((qpos + dq) > self._hi - 0.02)
+            if not (blocked & active).any():
+                break
+            active &= ~blocked
+        return dq
+
+    def act(self, raw_obs: dict) -> tuple[np.ndarray, int]:
+        if self._model is None:
+            self._bind(raw_obs["model"], raw_obs["data"])
+        while self._index < len(self._plan) - 1:
+            _, seg = self._plan[self._index]
+            if seg.done() or self._steps_in_segment >= seg.max_steps:
+                self._index += 1
+                self._steps_in_segment = 0
+            else:
+                break
+        phase, seg = self._plan[self._index]
+        self._steps_in_segment += 1
+        if seg.target is None:
+            dq = np.clip(self._home - self._data.qpos[:7], -0.08, 0.08)
+        else:
+            position, rotation = seg.target()
+            dq = self._ik_step(position, rotation, seg.speed)
+        action = np.zeros(9)
+        action[:7] = SERVO_GAIN * ACTION_PER_RAD * dq
+        action[7:] = seg.grip
+        if self.action_noise > 0:
+            action[:7] += self.rng.normal(0, self.action_noise, 7)
+        return np.clip(action, -1.0, 1.0).astype(np.float32), phase
