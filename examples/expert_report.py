@@ -115,8 +115,9 @@ def main():
     lines = [
         f"Scripted experts over {args.seeds} evaluation seeds (from {EVAL_SEED}); perturbed = action noise "
         f"{PERTURBED['action_noise']} + push probability {PERTURBED['push_prob']}; collection speed over "
-        f"{args.speed_episodes} episodes (96x96 images); quick BC = {args.bc_steps} training steps on 50 demos. "
-        f"Made by `examples/expert_report.py` on {machine}.",
+        f"{args.speed_episodes} episodes (96x96 images); "
+        + (f"quick BC = {args.bc_steps} training steps on 50 demos. " if args.bc_steps else "quick BC not run. ")
+        + f"Made by `examples/expert_report.py` on {machine}.",
         "",
         "| env | expert success | mean length | success, perturbed | length, perturbed | episodes/min (state) "
         "| episodes/min (images) | quick BC success |",
