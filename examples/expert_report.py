@@ -12,6 +12,7 @@ headroom a method has above plain BC. Writes <out>/experts.json and <out>/expert
 """
 
 import argparse
+import collections
 import json
 import os
 import platform
@@ -37,11 +38,15 @@ def expert_success(env_name: str, seeds: int, perturb: dict) -> dict:
     env, expert = spec.make_env(), spec.make_expert()
     for key, value in perturb.items():
         setattr(env, key, value)
-    results = [rollout_expert(env, expert, EVAL_SEED + i) for i in range(seeds)]
+    results, unfinished = [], collections.Counter()
+    for i in range(seeds):
+        results.append(rollout_expert(env, expert, EVAL_SEED + i))
+        unfinished.update(getattr(env, "unfinished_subtasks", []))  # envs that name their subtasks
     env.close()
     return {
         "success_rate": float(np.mean([ok for _, _, ok in results])),
         "mean_length": float(np.mean([len(frames) for frames, _, _ in results])),
+        "unfinished_subtasks": dict(unfinished),
     }
 
 
@@ -99,6 +104,7 @@ def main():
                 "mean_length": clean["mean_length"],
                 "perturbed_success_rate": noisy["success_rate"],
                 "perturbed_mean_length": noisy["mean_length"],
+                "unfinished_subtasks": clean["unfinished_subtasks"],
                 "episodes_per_min_state": collection_speed(name, args.speed_episodes, images=False),
                 "episodes_per_min_images": collection_speed(name, args.speed_episodes, images=True),
             }
@@ -130,6 +136,10 @@ def main():
             f"{r['episodes_per_min_state']:.0f} | {r['episodes_per_min_images']:.0f} | "
             + (f"{100 * r['bc_success_rate']:.1f} % |" if "bc_success_rate" in r else "not run |")
         )
+    for r in rows:
+        if r["unfinished_subtasks"]:
+            lines.append(f"\n{r['env']}: subtasks left unfinished in failed unperturbed episodes: "
+                         f"{r['unfinished_subtasks']}")
     (args.out / "experts.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

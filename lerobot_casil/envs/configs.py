@@ -12,7 +12,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-OBS_TYPES = ("state", "pixels_agent_pos")
+from lerobot_casil.envs.base import OBS_TYPES
 
 
 def _vector_env(make_one, n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:

@@ -71,7 +71,7 @@ class KitchenEnv(BenchmarkEnv):
 
     def _obs(self, raw: dict) -> dict:
         o = raw["observation"]
-        self.raw_obs = {"model": self.model, "data": self.data, "completed": list(self.completed)}
+        self.raw_obs = {"model": self.model, "data": self.data}  # the scripted expert reads the simulator
         return self._observation(o[:18], o[18:39])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -103,3 +103,8 @@ class KitchenEnv(BenchmarkEnv):
         truncated = (not success) and self._steps >= self._max_episode_steps
         info = {"is_success": success, "subtasks_completed": len(self.completed)}
         return self._obs(raw), 0.0, success, truncated, info
+
+    @property
+    def unfinished_subtasks(self) -> list[str]:
+        """The subtasks of this episode not done (yet)."""
+        return [name for name in KITCHEN_SUBTASKS if name not in self.completed]

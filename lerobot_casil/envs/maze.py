@@ -101,7 +101,6 @@ class MazeTourEnv(BenchmarkEnv):
         self._init_spaces(state_dim=4, env_dim=2 * n, action_dim=2)
         self.landmarks = np.zeros((n, 2))
         self.visited = 0
-        self._steps = 0
         self.raw_obs: dict | None = None  # what the scripted expert reads (includes the progress)
 
     def _obs(self, raw: dict) -> dict:
@@ -133,12 +132,14 @@ class MazeTourEnv(BenchmarkEnv):
 
     def step(self, action):
         action = self.perturb(action, pushed_dims=2)
+        n = len(ROOMS)
         for _ in range(self.action_repeat):
             raw, *_ = self._env.step(action)
-            if np.linalg.norm(raw["observation"][:2] - self.landmarks[self.visited]) <= self.reach_radius:
+            next_landmark = self.landmarks[min(self.visited, n - 1)]
+            if self.visited < n and np.linalg.norm(raw["observation"][:2] - next_landmark) <= self.reach_radius:
                 self.visited += 1
-                if self.visited == len(ROOMS):
-                    break
+            if self.visited == n:
+                break  # the tour is over (also when stepped again after it ended)
         self._steps += 1
         success = self.visited == len(ROOMS)
         truncated = (not success) and self._steps >= self._max_episode_steps

@@ -15,8 +15,8 @@ working on, 0..3 in the order microwave, kettle, light switch, slide cabinet.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -96,15 +96,30 @@ class KitchenExpert:
     def _ee_pos(self) -> np.ndarray:
         return self._data.site_xpos[self._ee].copy()
 
-    def _near(self, point: Callable[[], np.ndarray], tol: float) -> Callable[[], bool]:
-        return lambda: np.linalg.norm(self._ee_pos() - point()) < tol
+    def _reach(self, point, grip: float, tol: float, max_steps: int, speed: float = 0.05, rotation=None) -> Segment:
+        """Move the end effector to a fixed `point`; done within `tol` of it."""
+        point = np.asarray(point, dtype=float)
+        rotation = self._rot0 if rotation is None else rotation
+        return Segment(lambda: (point, rotation), grip, lambda: np.linalg.norm(self._ee_pos() - point) < tol,
+                       max_steps, speed)
+
+    def _push(self, point, grip: float, done: Callable[[], bool], max_steps: int, speed: float,
+              rotation=None) -> Segment:
+        """Drive the end effector towards a fixed `point` (through an object) until `done`."""
+        point = np.asarray(point, dtype=float)
+        rotation = self._rot0 if rotation is None else rotation
+        return Segment(lambda: (point, rotation), grip, done, max_steps, speed)
+
+    def _retreat(self, offset, grip: float, max_steps: int, rotation=None) -> Segment:
+        """Back away by `offset` from wherever the end effector is."""
+        rotation = self._rot0 if rotation is None else rotation
+        return Segment(lambda: (self._ee_pos() + offset, rotation), grip, lambda: False, max_steps)
 
     # ------------------------------------------------------------------ the plan
     def _make_plan(self) -> list[tuple[int, Segment]]:
         q = self._data.qpos
         r0 = self._rot0
-        fixed = lambda p: (lambda: (np.asarray(p, float), r0))  # noqa: E731
-        plan: list[tuple[int, Segment]] = []
+        never = lambda: False  # noqa: E731  (a segment that only ends by its step budget)
 
         # 0: microwave. Grasp the vertical handle, pull it round the hinge while turning the gripper with the door.
         handle0 = self._site("microhandle_site")
@@ -114,54 +129,42 @@ class KitchenExpert:
             angle = q[MICROWAVE_QPOS] - lead
             return MICROWAVE_HINGE + _rot_z(angle) @ radius + np.array([0.0, -0.005, 0.0]), _rot_z(angle) @ r0
 
-        pre = handle0 + [0.0, -0.12, 0.0]
         grasp = handle0 + [0.0, -0.005, 0.0]
-        plan += [
-            (0, Segment(fixed(pre), OPEN, self._near(lambda: pre, 0.02), 40)),
-            (0, Segment(fixed(grasp), OPEN, self._near(lambda: grasp, 0.008), 30, 0.02)),
-            (0, Segment(fixed(grasp), CLOSED, lambda: False, 4)),
+        plan = [
+            (0, self._reach(handle0 + [0.0, -0.12, 0.0], OPEN, 0.02, 40)),
+            (0, self._reach(grasp, OPEN, 0.008, 30, 0.02)),
+            (0, self._push(grasp, CLOSED, never, 4, 0.05)),
             (0, Segment(lambda: on_arc(0.12), CLOSED, lambda: q[MICROWAVE_QPOS] < -0.55, 30, 0.02)),
-            (0, Segment(lambda: on_arc(0.0), OPEN, lambda: False, 3)),
-            (0, Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN,
-                        lambda: False, 8)),
+            (0, Segment(lambda: on_arc(0.0), OPEN, never, 3)),
+            (0, Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN, never, 8)),
         ]
         # 1: kettle. Push it from the front, low on its body, towards the back (top) burner, with the fingers open
         # (a wider contact that keeps it from spinning).
         kz = 1.70
         kx = float(q[23])  # push straight back along y from the kettle's start x: following its x makes it spin
-
-        def behind_kettle():
-            return np.array([kx, q[24] - 0.13, kz]), r0
-
         plan += [
             (1, Segment(None, OPEN, self._home_reached(0.15), 20)),
-            (1, Segment(fixed([kx, 0.12, kz + 0.1]), OPEN, self._near(lambda: np.array([kx, 0.12, kz + 0.1]), 0.03),
-                        30)),
-            (1, Segment(fixed([kx, 0.17, kz]), OPEN, self._near(lambda: np.array([kx, 0.17, kz]), 0.02), 20)),
-            (1, Segment(behind_kettle, OPEN, lambda: q[24] > 0.64, 60, 0.03)),
-            (1, Segment(lambda: (self._ee_pos() + [0.0, -0.1, 0.05], r0), OPEN, lambda: False, 5)),
+            (1, self._reach([kx, 0.12, kz + 0.1], OPEN, 0.03, 30)),
+            (1, self._reach([kx, 0.17, kz], OPEN, 0.02, 20)),
+            (1, Segment(lambda: (np.array([kx, q[24] - 0.13, kz]), r0), OPEN, lambda: q[24] > 0.64, 60, 0.03)),
+            (1, self._retreat([0.0, -0.1, 0.05], OPEN, 5)),
         ]
         # 2: light switch. Roll the open gripper so its fingers straddle the lever above and below, push it left.
         light = self._site("light_site") + [0.0, 0.01, 0.0]
         rolled = _rot_y(np.pi / 2) @ r0
-        at = lambda p: (lambda: (np.asarray(p, float), rolled))  # noqa: E731
         plan += [
             (2, Segment(None, OPEN, self._home_reached(0.1), 25)),
-            (2, Segment(at(light + [0.08, -0.12, 0.0]), OPEN,
-                        self._near(lambda: light + [0.08, -0.12, 0.0], 0.02), 40)),
-            (2, Segment(at(light + [0.06, 0.0, 0.0]), OPEN, self._near(lambda: light + [0.06, 0.0, 0.0], 0.02),
-                        15, 0.02)),
-            (2, Segment(at(light + [-0.12, 0.0, 0.0]), OPEN, lambda: q[LIGHT_QPOS] < -0.6, 40, 0.02)),
-            (2, Segment(lambda: (self._ee_pos() + [0.0, -0.1, 0.0], rolled), OPEN, lambda: False, 4)),
+            (2, self._reach(light + [0.08, -0.12, 0.0], OPEN, 0.02, 40, rotation=rolled)),
+            (2, self._reach(light + [0.06, 0.0, 0.0], OPEN, 0.02, 15, 0.02, rotation=rolled)),
+            (2, self._push(light + [-0.12, 0.0, 0.0], OPEN, lambda: q[LIGHT_QPOS] < -0.6, 40, 0.02, rotation=rolled)),
+            (2, self._retreat([0.0, -0.1, 0.0], OPEN, 4, rotation=rolled)),
         ]
         # 3: slide cabinet. Push the handle from its left side to the right.
         slide = self._site("slide_site")
         plan += [
-            (3, Segment(fixed(slide + [-0.09, -0.1, 0.0]), CLOSED,
-                        self._near(lambda: slide + [-0.09, -0.1, 0.0], 0.02), 40)),
-            (3, Segment(fixed(slide + [-0.07, 0.0, 0.0]), CLOSED, self._near(lambda: slide + [-0.07, 0.0, 0.0], 0.01),
-                        30, 0.02)),
-            (3, Segment(fixed(slide + [0.32, 0.0, 0.0]), CLOSED, lambda: q[SLIDE_QPOS] > 0.35, 60, 0.03)),
+            (3, self._reach(slide + [-0.09, -0.1, 0.0], CLOSED, 0.02, 40)),
+            (3, self._reach(slide + [-0.07, 0.0, 0.0], CLOSED, 0.01, 30, 0.02)),
+            (3, self._push(slide + [0.32, 0.0, 0.0], CLOSED, lambda: q[SLIDE_QPOS] > 0.35, 60, 0.03)),
         ]
         return plan
 
