@@ -25,7 +25,9 @@ SERVO_GAIN = 2.0  # the position servo reaches about half of the commanded step
 OPEN, CLOSED = 1.0, -1.0
 MICROWAVE_HINGE = np.array([-1.128, 0.455, 1.792])
 MICROWAVE_QPOS, SLIDE_QPOS, LIGHT_QPOS = 22, 19, 17
-KETTLE_XY = slice(23, 25)
+KETTLE_X, KETTLE_Y, KETTLE_QW, KETTLE_QZ = 23, 24, 26, 29  # the kettle's free joint in qpos
+KETTLE_YAW_GOAL = 2.0 * np.arctan2(-0.06, 0.99)  # the env's goal quaternion (w 0.99, z -0.06)
+KETTLE_YAW_GAIN = 0.3  # m of contact offset per rad of yaw error
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -139,14 +141,22 @@ class KitchenExpert:
             (0, Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN, never, 8)),
         ]
         # 1: kettle. Push it from the front, low on its body, towards the back (top) burner, with the fingers open
-        # (a wider contact that keeps it from spinning).
+        # (a wider contact that keeps it from spinning). Push straight back along +y, following the kettle's x and steering the contact point against its yaw:
+        # a push to the right of the centre turns it anticlockwise, so a kettle that has turned anticlockwise
+        # is pushed left of centre (0.3 m per rad, at most 4 cm). Without the yaw term it spins off the line.
         kz = 1.70
-        kx = float(q[23])  # push straight back along y from the kettle's start x: following its x makes it spin
+        kx = float(q[KETTLE_X])
+
+        def kettle_push():
+            yaw = 2.0 * np.arctan2(q[KETTLE_QZ], q[KETTLE_QW])
+            x = q[KETTLE_X] - np.clip(KETTLE_YAW_GAIN * (yaw - KETTLE_YAW_GOAL), -0.04, 0.04)
+            return np.array([x, q[KETTLE_Y] - 0.13, kz]), r0
+
         plan += [
             (1, Segment(None, OPEN, self._home_reached(0.15), 20)),
             (1, self._reach([kx, 0.12, kz + 0.1], OPEN, 0.03, 30)),
             (1, self._reach([kx, 0.17, kz], OPEN, 0.02, 20)),
-            (1, Segment(lambda: (np.array([kx, q[24] - 0.13, kz]), r0), OPEN, lambda: q[24] > 0.64, 60, 0.03)),
+            (1, Segment(kettle_push, OPEN, lambda: q[KETTLE_Y] > 0.64, 60, 0.03)),
             (1, self._retreat([0.0, -0.1, 0.05], OPEN, 5)),
         ]
         # 2: light switch. Roll the open gripper so its fingers straddle the lever above and below, push it left.
