@@ -114,7 +114,12 @@ def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int 
     )
     pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
     gen = torch.Generator().manual_seed(seed)
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=True, generator=gen, drop_last=True)
+    from lerobot.utils.collate import lerobot_collate_fn
+
+    collate = lerobot_collate_fn if ds.meta.has_language_columns else None  # as lerobot-train does
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=batch_size, shuffle=True, generator=gen, drop_last=True, collate_fn=collate
+    )
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
     policy.train()
     history = []

@@ -1,9 +1,8 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
-
-from pathlib import Path
 
 from lerobot_casil.collect import ENVS, PHASES_FILENAME, collect
 from lerobot_casil.envs.fetch import FETCH_PRIORS, FETCH_TASK

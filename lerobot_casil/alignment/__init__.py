@@ -1,7 +1,8 @@
 """Alignment: where each prior skill starts in each training episode, computed once and cached.
 
-`align_dataset` reads the numeric columns of a LeRobotDataset, runs the configured aligner per task and returns
-an `Alignment` (per-episode skill start frames). Results are cached on disk under a key that hashes the data
+`align_dataset` reads a LeRobotDataset (its numeric columns; its images for "clip"; its subtask annotations for
+"annotations"), runs the configured aligner per task and returns an `Alignment` (per-episode skill start
+frames). Results are cached on disk under a key that hashes the data
 columns used, the priors and the aligner settings, so a second run reuses them and any change to the data or
 the priors recomputes them. The cache folder is ``$CASIL_CACHE_DIR`` or ``~/.cache/lerobot_casil/alignment``.
 """
@@ -18,11 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .aligners import ALIGNERS, align_task
+from ..text import embed_texts
+from .aligners import ALIGNERS, NUMERIC_ALIGNERS, align_task
+from .annotations import annotation_align, read_subtask_rows
 from .monotonic import AlignmentError, monotonic_align, starts_to_labels
+from .vision_language import (
+    DEFAULT_CLIP_MODEL,
+    VisionLanguageScorer,
+    clip_align,
+    load_episode_images,
+    pick_camera,
+)
 
 __all__ = [
     "ALIGNERS",
+    "DEFAULT_CLIP_MODEL",
+    "NUMERIC_ALIGNERS",
     "Alignment",
     "AlignmentError",
     "align_dataset",
@@ -44,6 +56,7 @@ class Alignment:
     lengths: dict[int, int]
     tasks: dict[int, str]
     aligner: str
+    scores: dict[int, np.ndarray] | None = None  # (T, K) frame-by-skill scores, when asked for; never cached
 
     def to_json(self) -> dict:
         return {
@@ -84,12 +97,13 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
             f"The dataset at {root} has none of the columns {ALIGNMENT_COLUMNS} needed for alignment."
         )
     table = pads.dataset(Path(root) / "data", format="parquet").to_table(
-        columns=["index", "episode_index", "frame_index", "task_index", *cols]
+        columns=["index", "episode_index", "frame_index", "timestamp", "task_index", *cols]
     )
     ep_idx = table["episode_index"].to_numpy()
     frame_idx = table["frame_index"].to_numpy()
     task_idx = table["task_index"].to_numpy()
     index = table["index"].to_numpy()
+    timestamp = table["timestamp"].to_numpy()
     parts = []
     for c in cols:
         arr = np.asarray(table[c].to_pylist(), dtype=np.float64)
@@ -104,43 +118,23 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
         out[int(ep)] = {
             "task_index": int(task_idx[sel[0]]),
             "index": index[sel],
+            "timestamp": timestamp[sel].astype(np.float64),
             "frames": frames[sel],
             "action_dim": action_dim,
         }
     return out
 
 
-def _cache_key(episodes: dict[int, dict], task_names: dict[int, str], task_priors: dict, aligner: str) -> str:
+def _cache_key(episodes: dict[int, dict], task_names: dict[int, str], task_priors: dict, settings: dict) -> str:
     h = hashlib.sha256()
-    h.update(json.dumps({"v": CACHE_VERSION, "aligner": aligner, "priors": task_priors}, sort_keys=True).encode())
+    h.update(json.dumps({"v": CACHE_VERSION, **settings, "priors": task_priors}, sort_keys=True).encode())
     for ep in sorted(episodes):
         h.update(f"{ep}:{task_names[episodes[ep]['task_index']]}".encode())
         h.update(np.ascontiguousarray(episodes[ep]["frames"]).tobytes())
     return h.hexdigest()[:32]
 
 
-def align_dataset(
-    root: str | Path,
-    features: dict,
-    task_names: dict[int, str],
-    task_priors: dict[str, list[str]],
-    aligner: str = "controller_em",
-    use_cache: bool = True,
-) -> Alignment:
-    """Segment every episode of the dataset at `root` into its task's prior skills (cached).
-
-    Args:
-        root: dataset root folder (holds `data/`).
-        features: the dataset's feature dict (to know which columns exist).
-        task_names: {task_index: task string}.
-        task_priors: {task string: [skill, ...]}.
-        aligner: one of ALIGNERS.
-    Raises:
-        AlignmentError: an episode is shorter than its number of skills, or data are not finite.
-    """
-    if aligner not in ALIGNERS:
-        raise ValueError(f"Unknown aligner {aligner!r}; choose one of {ALIGNERS}.")
-    episodes = load_episode_arrays(root, features)
+def _check_episodes(root, episodes: dict[int, dict], task_names: dict[int, str], task_priors: dict) -> None:
     for ep, d in episodes.items():
         if not np.all(np.isfinite(d["frames"])):
             raise AlignmentError(
@@ -153,9 +147,60 @@ def align_dataset(
                 f"Episode {ep} of the dataset at {root} has {len(d['frames'])} frames, fewer than the {k} skills "
                 f"of its task {task!r}: each skill needs at least one frame. Drop the episode or shorten the prior file."
             )
-    key = _cache_key(episodes, task_names, task_priors, aligner)
+
+
+def align_dataset(
+    root: str | Path,
+    features: dict,
+    task_names: dict[int, str],
+    task_priors: dict[str, list[str]],
+    aligner: str = "controller_em",
+    use_cache: bool = True,
+    *,
+    episodes: list[int] | None = None,
+    alignment_model: str = DEFAULT_CLIP_MODEL,
+    camera: str | None = None,
+    text_encoder: str = "hashing",
+    return_scores: bool = False,
+) -> Alignment:
+    """Segment every episode of the dataset at `root` into its task's prior skills (cached).
+
+    Args:
+        root: dataset root folder (holds `data/`).
+        features: the dataset's feature dict (to know which columns exist).
+        task_names: {task_index: task string}.
+        task_priors: {task string: [skill, ...]}.
+        aligner: one of ALIGNERS.
+        episodes: only these episode indices (default: all).
+        alignment_model: CLIP-style checkpoint (Hub id or folder) of the "clip" aligner.
+        camera: image feature of the "clip" aligner (default: the first camera).
+        text_encoder: maps annotation texts that match no prior exactly ("annotations" aligner; see text.py).
+        return_scores: also fill `Alignment.scores` with each episode's (T, K) frame-by-skill scores (the cache
+            is then not read, since it holds no scores).
+    Raises:
+        AlignmentError: an episode is shorter than its number of skills, data are not finite, or the inputs an
+            aligner needs (images, annotations) are missing.
+    """
+    if aligner not in ALIGNERS:
+        raise ValueError(f"Unknown aligner {aligner!r}; choose one of {ALIGNERS}.")
+    data = load_episode_arrays(root, features)
+    if episodes is not None:
+        unknown = sorted(set(episodes) - set(data))
+        if unknown:
+            raise AlignmentError(f"Episodes {unknown} are not in the dataset at {root}.")
+        data = {ep: data[ep] for ep in episodes}
+    _check_episodes(root, data, task_names, task_priors)
+    settings = {"aligner": aligner}
+    annotation_rows = None
+    if aligner == "clip":
+        camera = pick_camera(features, camera)
+        settings.update(alignment_model=alignment_model, camera=camera)
+    elif aligner == "annotations":
+        annotation_rows = read_subtask_rows(root, features)
+        settings.update(text_encoder=text_encoder, rows={str(ep): annotation_rows.get(ep, []) for ep in data})
+    key = _cache_key(data, task_names, task_priors, settings)
     path = cache_dir() / f"{key}.json"
-    if use_cache and path.is_file():
+    if use_cache and not return_scores and path.is_file():
         try:
             result = Alignment.from_json(json.loads(path.read_text()))
             logger.info(f"Loaded cached alignment {path}")
@@ -164,28 +209,37 @@ def align_dataset(
             logger.warning(f"Ignoring unreadable alignment cache {path}; recomputing.")
 
     t0 = time.perf_counter()
-    starts: dict[int, list[int]] = {}
     by_task: dict[str, list[int]] = {}
-    for ep, d in episodes.items():
+    for ep, d in data.items():
         by_task.setdefault(task_names[d["task_index"]], []).append(ep)
+    images = load_episode_images(root, features, camera) if aligner == "clip" else None
+    scorer = VisionLanguageScorer(alignment_model) if aligner == "clip" else None
+    starts: dict[int, list[int]] = {}
+    scores: dict[int, np.ndarray] = {}
     for task, eps in by_task.items():
-        task_starts = align_task(
-            aligner,
-            [episodes[ep]["frames"] for ep in eps],
-            len(task_priors[task]),
-            action_dim=episodes[eps[0]]["action_dim"],
-        )
-        for ep, s in zip(eps, task_starts, strict=True):
+        skills = task_priors[task]
+        if aligner == "clip":
+            task_starts, task_scores = clip_align([images[ep] for ep in eps], skills, scorer)
+        elif aligner == "annotations":
+            embed = (lambda texts: embed_texts(texts, text_encoder).numpy())  # noqa: E731
+            task_starts, task_scores = annotation_align(
+                [annotation_rows.get(ep, []) for ep in eps], [data[ep]["timestamp"] for ep in eps], skills, eps, embed
+            )
+        else:
+            task_starts, task_scores = align_task(
+                aligner, [data[ep]["frames"] for ep in eps], len(skills), action_dim=data[eps[0]]["action_dim"]
+            )
+        for ep, s, sc in zip(eps, task_starts, task_scores, strict=True):
             starts[ep] = [int(v) for v in s]
+            scores[ep] = sc
     result = Alignment(
         starts=starts,
-        lengths={ep: len(d["frames"]) for ep, d in episodes.items()},
-        tasks={ep: task_names[d["task_index"]] for ep, d in episodes.items()},
+        lengths={ep: len(d["frames"]) for ep, d in data.items()},
+        tasks={ep: task_names[d["task_index"]] for ep, d in data.items()},
         aligner=aligner,
+        scores=scores if return_scores else None,
     )
-    logger.info(
-        f"Aligned {len(episodes)} episodes with the '{aligner}' aligner in {time.perf_counter() - t0:.2f}s"
-    )
+    logger.info(f"Aligned {len(data)} episodes with the '{aligner}' aligner in {time.perf_counter() - t0:.2f}s")
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")

@@ -15,15 +15,18 @@ skills. They differ only in how they score frames against skills; the monotonic 
   skill over standardised state/action features, shared across all demos of a task, fitted by Viterbi EM
   (hard EM / segmental k-means): segment with the DP, refit each skill's Gaussian on its frames, repeat. It
   uses the priors' count and order only; the texts name the segments.
+- ``clip`` (the paper's, `vision_language.py`) and ``annotations`` (existing subtask rows, `annotations.py`)
+  need images or language columns; `align_dataset` runs them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .monotonic import AlignmentError, monotonic_align
+from .monotonic import AlignmentError, monotonic_align, starts_to_labels
 
-ALIGNERS = ("controller_em", "hmm", "uniform")
+NUMERIC_ALIGNERS = ("controller_em", "hmm", "uniform")  # need only the numeric columns
+ALIGNERS = (*NUMERIC_ALIGNERS, "clip", "annotations")
 
 
 def uniform_starts(length: int, num_skills: int) -> np.ndarray:
@@ -40,8 +43,10 @@ def _gaussian_scores(x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.nda
 
 def hmm_align(
     episodes: list[np.ndarray], num_skills: int, max_iters: int = 30, var_floor: float = 1e-2
-) -> list[np.ndarray]:
-    """Viterbi-EM alignment of a task's episodes (each (T_i, D) features) into `num_skills` ordered skills."""
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Viterbi-EM alignment of a task's episodes (each (T_i, D) features) into `num_skills` ordered skills.
+
+    Returns the start frames and the final (T_i, K) per-frame log-likelihoods."""
     for i, x in enumerate(episodes):
         if len(x) < num_skills:
             raise AlignmentError(f"episode {i} has {len(x)} frames, fewer than its {num_skills} skills")
@@ -62,18 +67,21 @@ def hmm_align(
                 counts[k] += len(seg)
         mean = sums / counts[:, None]
         var = np.maximum(sq / counts[:, None] - mean**2, var_floor)
-        new_starts = [monotonic_align(_gaussian_scores(x, mean, var)) for x in feats]
+        scores = [_gaussian_scores(x, mean, var) for x in feats]
+        new_starts = [monotonic_align(sc) for sc in scores]
         converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
         starts = new_starts
         if converged:
             break
-    return starts
+    return starts, scores
 
 
 def controller_em_align(
     episodes: list[np.ndarray], num_skills: int, action_dim: int, max_iters: int = 30, ridge: float = 0.1
-) -> list[np.ndarray]:
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
+
+    Returns the start frames and the final (T_i, K) per-frame action log-likelihoods.
 
     `episodes` hold (T_i, D) frames whose last `action_dim` columns are the actions. `ridge` is the ridge
     penalty per frame of a segment (0.03-0.3 gave the same fetch alignment; much smaller overfits short skills).
@@ -99,24 +107,36 @@ def controller_em_align(
             w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
             var = np.maximum((a_k - o_k @ w).var(0), 1e-3)
             controllers.append((w, var))
-        new_starts = []
-        for o, a in zip(obs, act, strict=True):
-            scores = np.stack(
-                [-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1
-            )
-            new_starts.append(monotonic_align(scores))
+        scores = [
+            np.stack([-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1)
+            for o, a in zip(obs, act, strict=True)
+        ]
+        new_starts = [monotonic_align(sc) for sc in scores]
         converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
         starts = new_starts
         if converged:
             break
-    return starts
+    return starts, scores
 
 
-def align_task(name: str, episodes: list[np.ndarray], num_skills: int, action_dim: int = 0) -> list[np.ndarray]:
+def uniform_align(episodes: list[np.ndarray], num_skills: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    starts = [uniform_starts(len(x), num_skills) for x in episodes]
+    scores = []
+    for x, st in zip(episodes, starts, strict=True):
+        sc = np.zeros((len(x), num_skills))
+        sc[np.arange(len(x)), starts_to_labels(st, len(x))] = 1.0
+        scores.append(sc)
+    return starts, scores
+
+
+def align_task(
+    name: str, episodes: list[np.ndarray], num_skills: int, action_dim: int = 0
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Run a numeric aligner on one task's episodes: (start frames, (T_i, K) score matrices) per episode."""
     if name == "controller_em":
         return controller_em_align(episodes, num_skills, action_dim)
     if name == "uniform":
-        return [uniform_starts(len(x), num_skills) for x in episodes]
+        return uniform_align(episodes, num_skills)
     if name == "hmm":
         return hmm_align(episodes, num_skills)
-    raise ValueError(f"Unknown aligner {name!r}; choose one of {ALIGNERS}.")
+    raise ValueError(f"Unknown numeric aligner {name!r}; choose one of {NUMERIC_ALIGNERS}.")

@@ -3,6 +3,7 @@
 from dataclasses import dataclass, field
 
 from lerobot_casil.alignment.aligners import ALIGNERS
+from lerobot_casil.alignment.vision_language import DEFAULT_CLIP_MODEL
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
 from lerobot_casil.text import MINILM_ID
@@ -29,8 +30,12 @@ class CasILConfig(CommonPolicyConfig):
             text model, or "hashing" (built-in, no weights, no semantics). Used only when training starts;
             the embeddings are stored in the checkpoint.
         text_feature_dim: Width of the stored text embeddings; filled when training starts.
-        aligner: How training demos are split into the prior skills: one of "controller_em" (default,
-            offline), "hmm", "uniform" (see `lerobot_casil/alignment/aligners.py`).
+        aligner: How training demos are split into the prior skills: "controller_em" (default, offline, from
+            the demos' states and actions), "hmm", "uniform" (`lerobot_casil/alignment/aligners.py`), "clip"
+            (the paper's: a CLIP-style model scores frames against the prior texts; needs camera images) or
+            "annotations" (the dataset's own LeRobot `subtask` rows, e.g. written by `casil-annotate`).
+        alignment_model: CLIP-style checkpoint (Hub id or local folder; CLIP, SigLIP, ...) of the "clip" aligner.
+        alignment_camera: Image feature the "clip" aligner looks at (None: the dataset's first camera).
         use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
@@ -61,6 +66,8 @@ class CasILConfig(CommonPolicyConfig):
     text_encoder: str = MINILM_ID
     text_feature_dim: int = 0
     aligner: str = "controller_em"
+    alignment_model: str = DEFAULT_CLIP_MODEL
+    alignment_camera: str | None = None
     use_alignment_cache: bool = True
 
     # Architecture (on top of the shared sizes).

@@ -218,6 +218,9 @@ class CasILPolicy(PreTrainedPolicy):
             self.config.task_priors,
             aligner=self.config.aligner,
             use_cache=self.config.use_alignment_cache,
+            alignment_model=self.config.alignment_model,
+            camera=self.config.alignment_camera,
+            text_encoder=self.config.text_encoder,
         )
         self.alignment = alignment
         n = dataset_meta.total_frames

@@ -1,0 +1,96 @@
+"""Use subtask annotations a dataset already has (LeRobot's `language_persistent` rows of style `subtask`).
+
+LeRobot 0.6 stores language annotations per frame (`lerobot/datasets/language.py`): every frame of an episode
+carries the episode's whole list of persistent rows, and a `subtask` row is active from its `timestamp` until
+the next one. `lerobot-annotate`, a person, or `casil-annotate` can have written them.
+
+Their texts are mapped to the task's prior skills: an exact match (ignoring case, spacing and punctuation)
+first, otherwise the prior whose text embedding is nearest (the policy's `text_encoder`). Each frame then
+carries the prior index of its active subtask, and the monotonic DP picks the ordered K-segment split that
+agrees with the most frames, so annotations with a missing, repeated or extra subtask still give K ordered,
+non-empty skills. An episode without subtask rows is an error that names it.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .monotonic import AlignmentError, monotonic_align
+
+LANGUAGE_PERSISTENT = "language_persistent"
+
+
+def _normalise(text: str) -> str:
+    return " ".join(re.findall(r"[a-z0-9]+", text.lower()))
+
+
+def read_subtask_rows(root: str | Path, features: dict) -> dict[int, list[tuple[float, str]]]:
+    """{episode_index: [(timestamp, text), ...] sorted by time} from the `language_persistent` column."""
+    import pyarrow.dataset as pads
+
+    if LANGUAGE_PERSISTENT not in features:
+        raise AlignmentError(
+            f"The dataset at {root} has no '{LANGUAGE_PERSISTENT}' column, so the 'annotations' aligner has nothing "
+            "to read. Write subtask rows first (casil-annotate, or lerobot-annotate), or use another aligner."
+        )
+    table = pads.dataset(Path(root) / "data", format="parquet").to_table(
+        columns=["episode_index", "frame_index", LANGUAGE_PERSISTENT]
+    )
+    ep_idx = table["episode_index"].to_numpy()
+    frame_idx = table["frame_index"].to_numpy()
+    column = table[LANGUAGE_PERSISTENT]
+    out = {}
+    for ep in np.unique(ep_idx):
+        sel = np.flatnonzero(ep_idx == ep)
+        first = int(sel[np.argmin(frame_idx[sel])])  # the persistent slice is the same on every frame
+        rows = column[first].as_py() or []
+        subtasks = [(float(r["timestamp"]), r["content"]) for r in rows if r.get("style") == "subtask" and r.get("content")]
+        out[int(ep)] = sorted(subtasks)
+    return out
+
+
+def map_texts_to_priors(texts: list[str], priors: list[str], embed=None) -> dict[str, int]:
+    """Prior index for each annotation text: exact (normalised) match, else nearest by `embed` (texts -> unit rows)."""
+    exact = {_normalise(p): k for k, p in enumerate(priors)}
+    mapping, rest = {}, []
+    for t in dict.fromkeys(texts):
+        if _normalise(t) in exact:
+            mapping[t] = exact[_normalise(t)]
+        else:
+            rest.append(t)
+    if rest:
+        if embed is None:
+            raise AlignmentError(f"Subtask texts {rest} match no prior skill {priors} and no text encoder was given.")
+        sim = np.asarray(embed(rest)) @ np.asarray(embed(priors)).T
+        for t, row in zip(rest, sim, strict=True):
+            mapping[t] = int(np.argmax(row))
+    return mapping
+
+
+def annotation_align(
+    rows: list[list[tuple[float, str]]],
+    timestamps: list[np.ndarray],
+    priors: list[str],
+    episode_ids: list[int],
+    embed=None,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per episode, the K ordered skill starts that agree best with its subtask rows; returns (starts, scores)."""
+    mapping = map_texts_to_priors([t for ep_rows in rows for _, t in ep_rows], priors, embed)
+    starts, scores = [], []
+    for ep, ep_rows, ts in zip(episode_ids, rows, timestamps, strict=True):
+        if not ep_rows:
+            raise AlignmentError(
+                f"Episode {ep} has no subtask rows in '{LANGUAGE_PERSISTENT}'; annotate it (casil-annotate) or use "
+                "another aligner."
+            )
+        labels = np.full(len(ts), mapping[ep_rows[0][1]])  # frames before the first row: its subtask
+        for t0, text in ep_rows:
+            labels[ts >= t0 - 1e-4] = mapping[text]
+        score = np.zeros((len(ts), len(priors)))
+        score[np.arange(len(ts)), labels] = 1.0
+        starts.append(monotonic_align(score))
+        scores.append(score)
+    return starts, scores
