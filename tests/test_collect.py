@@ -108,3 +108,22 @@ def test_env_passes_gymnasium_checker_and_renders(env_type, obs_type):
     assert set(obs) == set(config.features) - {"action"} and info["is_success"] is False
     assert env.task  # the goal text LeRobot reads
     env.close()
+
+
+@pytest.mark.parametrize("env_name", ["kitchen", "maze"])
+def test_summed_reward_is_the_subtasks_completed(env_name):
+    """lerobot-eval reports the summed reward, so it must be the partial credit the benchmark tables show."""
+    spec = ENVS[env_name](False, 96, 0.0, 0)
+    env, expert = spec.make_env(), spec.make_expert()
+    env.push_prob = 0.05  # perturbed, so that some runs may leave subtasks undone
+    obs, info = env.reset(seed=1234)
+    expert.reset()
+    total, done = 0.0, False
+    while not done:
+        action, _ = expert.act(env.raw_obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert reward in (0.0, 1.0)
+        total += reward
+        done = terminated or truncated
+    env.close()
+    assert total == info["subtasks_completed"] > 0

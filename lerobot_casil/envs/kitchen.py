@@ -9,7 +9,8 @@ conventions:
 - ``pixels`` (H, W, 3 uint8) is added with ``obs_type="pixels_agent_pos"``.
 
 Success (terminated, ``info["is_success"]``) is all four subtasks done; ``info["subtasks_completed"]`` counts
-them (partial credit). gymnasium-robotics' kitchen resets are deterministic apart from observation noise, so
+them (partial credit), and the reward is 1 per subtask newly completed, so an episode's summed reward (which
+`lerobot-eval` reports as `avg_sum_reward`) is the same count. gymnasium-robotics' kitchen resets are deterministic apart from observation noise, so
 each reset also perturbs the arm's start joints by up to `init_joint_noise` rad and shifts the kettle by up to
 `kettle_jitter` m in x and y, from the reset seed. Perturbations for evaluation: Gaussian action noise
 (`action_noise`) and random pushes (`push_prob`: per step, the arm command is replaced by a random one).
@@ -96,13 +97,15 @@ class KitchenEnv(BenchmarkEnv):
     def step(self, action):
         raw, _, _, _, info = self._env.step(self.perturb(action, pushed_dims=7))  # pushes move the arm only
         self._steps += 1
+        done_before = len(self.completed)
         for name in info.get("step_task_completions", []):
             if name not in self.completed:
                 self.completed.append(name)
         success = len(self.completed) == len(KITCHEN_SUBTASKS)
         truncated = (not success) and self._steps >= self._max_episode_steps
         info = {"is_success": success, "subtasks_completed": len(self.completed)}
-        return self._obs(raw), 0.0, success, truncated, info
+        # Reward: subtasks newly completed this step, so an episode's summed reward is its partial credit.
+        return self._obs(raw), float(len(self.completed) - done_before), success, truncated, info
 
     @property
     def unfinished_subtasks(self) -> list[str]:

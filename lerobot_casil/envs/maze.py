@@ -15,7 +15,8 @@ room, then the south-west room, in that order. Each leg is one skill ("Go to the
   policy cannot tell "going to the south-east room" from "coming back from it" in a shared corridor).
 - The episode terminates with ``info["is_success"] = True`` when the last landmark is reached; otherwise it is
   truncated after `max_episode_steps`. ``info["subtasks_completed"]`` counts the landmarks visited so far
-  (partial credit).
+  (partial credit); the reward is 1 for each landmark newly visited, so an episode's summed reward (which
+  `lerobot-eval` reports) is the same count.
 - One env step applies the action for `action_repeat` (default 2) simulator steps of PointMaze (10 ms each),
   so the env runs at 50 Hz and a tour takes about 300 steps.
 - Perturbations for evaluation: Gaussian action noise (`action_noise`) and random pushes (`push_prob`: per
@@ -133,6 +134,7 @@ class MazeTourEnv(BenchmarkEnv):
     def step(self, action):
         action = self.perturb(action, pushed_dims=2)
         n = len(ROOMS)
+        visited_before = self.visited
         for _ in range(self.action_repeat):
             raw, *_ = self._env.step(action)
             next_landmark = self.landmarks[min(self.visited, n - 1)]
@@ -144,4 +146,5 @@ class MazeTourEnv(BenchmarkEnv):
         success = self.visited == len(ROOMS)
         truncated = (not success) and self._steps >= self._max_episode_steps
         info = {"is_success": success, "subtasks_completed": self.visited}
-        return self._obs(raw), 0.0, success, truncated, info
+        # Reward: landmarks newly visited this step, so an episode's summed reward is its partial credit.
+        return self._obs(raw), float(self.visited - visited_before), success, truncated, info
