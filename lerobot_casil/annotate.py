@@ -47,8 +47,14 @@ def subtask_rows(alignment: Alignment, task_priors: dict[str, list[str]], timest
     for ep, starts in alignment.starts.items():
         skills = task_priors[alignment.tasks[ep]]
         out[ep] = [
-            {"role": "assistant", "content": skills[k], "style": "subtask",
-             "timestamp": float(timestamps[ep][s]), "camera": None, "tool_calls": None}
+            {
+                "role": "assistant",
+                "content": skills[k],
+                "style": "subtask",
+                "timestamp": float(timestamps[ep][s]),
+                "camera": None,
+                "tool_calls": None,
+            }
             for k, s in enumerate(starts)
         ]
     return out
@@ -140,13 +146,15 @@ def boundary_statistics(alignment: Alignment, task_priors: dict, phases: dict | 
         durations = ends - starts
         rows = []
         for k, skill in enumerate(skills):
-            rows.append({
-                "skill": skill,
-                "mean_start": float(starts[:, k].mean()),
-                "mean_start_pct": float(100 * (starts[:, k] / lengths).mean()),
-                "mean_duration": float(durations[:, k].mean()),
-                "std_duration": float(durations[:, k].std()),
-            })
+            rows.append(
+                {
+                    "skill": skill,
+                    "mean_start": float(starts[:, k].mean()),
+                    "mean_start_pct": float(100 * (starts[:, k] / lengths).mean()),
+                    "mean_duration": float(durations[:, k].mean()),
+                    "std_duration": float(durations[:, k].std()),
+                }
+            )
         entry = {"episodes": len(eps), "mean_length": float(lengths.mean()), "skills": rows}
         if phases is not None:
             acc, err, err_pct = [], [], []
@@ -161,14 +169,24 @@ def boundary_statistics(alignment: Alignment, task_priors: dict, phases: dict | 
                 err.append(e)
                 err_pct.append(100 * e / len(true))
             if acc:
-                entry.update(frame_accuracy=float(np.mean(acc)), boundary_error_frames=float(np.mean(err)),
-                             boundary_error_pct=float(np.mean(err_pct)), scored_episodes=len(acc))
+                entry.update(
+                    frame_accuracy=float(np.mean(acc)),
+                    boundary_error_frames=float(np.mean(err)),
+                    boundary_error_pct=float(np.mean(err_pct)),
+                    scored_episodes=len(acc),
+                )
         out[task] = entry
     return out
 
 
-def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases: dict | None,
-                 heatmap_episodes: int = 4, max_timeline_episodes: int = 40) -> dict:
+def write_report(
+    out_dir: Path,
+    alignment: Alignment,
+    task_priors: dict,
+    phases: dict | None,
+    heatmap_episodes: int = 4,
+    max_timeline_episodes: int = 40,
+) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -181,13 +199,21 @@ def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases:
     for task, entry in stats.items():
         lines += [f"**{task}** ({entry['episodes']} episodes, mean length {entry['mean_length']:.1f} frames)", ""]
         if "frame_accuracy" in entry:
-            lines += [f"Against the expert's true phases: per-frame accuracy {100 * entry['frame_accuracy']:.1f} %, "
-                      f"mean boundary error {entry['boundary_error_frames']:.2f} frames "
-                      f"({entry['boundary_error_pct']:.2f} % of the episode).", ""]
-        lines += ["| skill | mean start (frame) | mean start (% of episode) | mean duration | duration std |",
-                  "|---|---|---|---|---|"]
-        lines += [f"| {r['skill']} | {r['mean_start']:.1f} | {r['mean_start_pct']:.1f} % | {r['mean_duration']:.1f} "
-                  f"| {r['std_duration']:.1f} |" for r in entry["skills"]]
+            lines += [
+                f"Against the expert's true phases: per-frame accuracy {100 * entry['frame_accuracy']:.1f} %, "
+                f"mean boundary error {entry['boundary_error_frames']:.2f} frames "
+                f"({entry['boundary_error_pct']:.2f} % of the episode).",
+                "",
+            ]
+        lines += [
+            "| skill | mean start (frame) | mean start (% of episode) | mean duration | duration std |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['skill']} | {r['mean_start']:.1f} | {r['mean_start_pct']:.1f} % | {r['mean_duration']:.1f} "
+            f"| {r['std_duration']:.1f} |"
+            for r in entry["skills"]
+        ]
         lines.append("")
     (out_dir / "boundaries.md").write_text("\n".join(lines))
 
@@ -205,8 +231,14 @@ def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases:
         for name, starts in rows:
             bounds = [*starts, alignment.lengths[ep]]
             for k in range(len(starts)):
-                ax.barh(y, bounds[k + 1] - bounds[k], left=bounds[k], color=cmap(k % 10), height=0.8,
-                        alpha=1.0 if name == "aligned" else 0.55)
+                ax.barh(
+                    y,
+                    bounds[k + 1] - bounds[k],
+                    left=bounds[k],
+                    color=cmap(k % 10),
+                    height=0.8,
+                    alpha=1.0 if name == "aligned" else 0.55,
+                )
             labels.append(f"ep {ep} {name}")
             ticks.append(y)
             y += 1
@@ -214,8 +246,13 @@ def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases:
     ax.invert_yaxis()
     ax.set_xlabel("frame")
     skills = task_priors[alignment.tasks[eps[0]]]
-    fig.legend(handles=[plt.Rectangle((0, 0), 1, 1, color=cmap(k % 10)) for k in range(len(skills))], labels=skills,
-               loc="lower center", ncol=2, fontsize=7)
+    fig.legend(
+        handles=[plt.Rectangle((0, 0), 1, 1, color=cmap(k % 10)) for k in range(len(skills))],
+        labels=skills,
+        loc="lower center",
+        ncol=2,
+        fontsize=7,
+    )
     ax.set_title(f"Skill timelines ({alignment.aligner} aligner; faded rows: expert's true phases)", fontsize=9)
     fig.tight_layout(rect=(0, 0.9 / fig.get_figheight(), 1, 1))
     fig.savefig(out_dir / "timelines.png", dpi=120)
@@ -232,8 +269,10 @@ def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases:
             for s in alignment.starts[ep][1:]:
                 ax.axvline(s - 0.5, color="white", linewidth=1)
             ax.set_yticks(range(sc.shape[1]), [t[:28] for t in task_priors[alignment.tasks[ep]]], fontsize=6)
-            ax.set_title(f"episode {ep}: frame-by-skill scores (softmax over skills per frame); white lines = "
-                         "chosen boundaries", fontsize=8)
+            ax.set_title(
+                f"episode {ep}: frame-by-skill scores (softmax over skills per frame); white lines = chosen boundaries",
+                fontsize=8,
+            )
             fig.colorbar(im, ax=ax, fraction=0.02)
         axes[-1, 0].set_xlabel("frame")
         fig.tight_layout()
@@ -243,9 +282,16 @@ def write_report(out_dir: Path, alignment: Alignment, task_priors: dict, phases:
 
 
 # ---------------------------------------------------------------------------------------------- command
-def annotate(root: str | Path, priors: str | Path | None = None, aligner: str = "controller_em",
-             alignment_model: str = DEFAULT_CLIP_MODEL, camera: str | None = None, text_encoder: str = MINILM_ID,
-             report_dir: str | Path | None = None, repo_id: str = "local/annotate") -> dict:
+def annotate(
+    root: str | Path,
+    priors: str | Path | None = None,
+    aligner: str = "controller_em",
+    alignment_model: str = DEFAULT_CLIP_MODEL,
+    camera: str | None = None,
+    text_encoder: str = MINILM_ID,
+    report_dir: str | Path | None = None,
+    repo_id: str = "local/annotate",
+) -> dict:
     """Align, write the subtask rows, write the report; returns the boundary statistics."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
@@ -255,9 +301,18 @@ def annotate(root: str | Path, priors: str | Path | None = None, aligner: str = 
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
     task_priors = load_task_priors(priors or root / DATASET_PRIORS_DIRNAME, list(tasks.values()))
-    alignment = align_dataset(root, meta.features, tasks, task_priors, aligner=aligner, use_cache=False,
-                              alignment_model=alignment_model, camera=camera, text_encoder=text_encoder,
-                              return_scores=True)
+    alignment = align_dataset(
+        root,
+        meta.features,
+        tasks,
+        task_priors,
+        aligner=aligner,
+        use_cache=False,
+        alignment_model=alignment_model,
+        camera=camera,
+        text_encoder=text_encoder,
+        return_scores=True,
+    )
     timestamps = {ep: d["timestamp"] for ep, d in load_episode_arrays(root, meta.features).items()}
     replaced = write_subtask_annotations(root, subtask_rows(alignment, task_priors, timestamps))
     shards = sum(p.suffix == ".parquet" for p in replaced)
@@ -265,11 +320,17 @@ def annotate(root: str | Path, priors: str | Path | None = None, aligner: str = 
     phases = json.loads(phases_path.read_text()) if phases_path.is_file() else None
     report_dir = Path(report_dir) if report_dir else Path("outputs/casil_annotate") / root.name
     stats = write_report(report_dir, alignment, task_priors, phases)
-    print(f"casil-annotate: wrote {sum(len(s) for s in alignment.starts.values())} subtask rows for "
-          f"{len(alignment.starts)} episodes into {shards} shard(s) of {root} ({aligner} aligner)")
+    print(
+        f"casil-annotate: wrote {sum(len(s) for s in alignment.starts.values())} subtask rows for "
+        f"{len(alignment.starts)} episodes into {shards} shard(s) of {root} ({aligner} aligner)"
+    )
     for task, entry in stats.items():
-        extra = (f"; vs expert phases: accuracy {100 * entry['frame_accuracy']:.1f} %, boundary error "
-                 f"{entry['boundary_error_pct']:.2f} %" if "frame_accuracy" in entry else "")
+        extra = (
+            f"; vs expert phases: accuracy {100 * entry['frame_accuracy']:.1f} %, boundary error "
+            f"{entry['boundary_error_pct']:.2f} %"
+            if "frame_accuracy" in entry
+            else ""
+        )
         durations = ", ".join(f"{r['mean_duration']:.0f}" for r in entry["skills"])
         print(f"  {task!r}: {entry['episodes']} episodes, mean skill durations [{durations}] frames{extra}")
     print(f"  report: {report_dir}/ (timelines.png, scores.png, boundaries.md)")
@@ -280,7 +341,9 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="casil-annotate", description=__doc__.split("\n\n")[0])
     p.add_argument("--root", type=Path, required=True, help="LeRobotDataset v3 folder (changed in place)")
     p.add_argument("--repo-id", default="local/annotate", help="repo_id to open the local dataset under")
-    p.add_argument("--priors", type=Path, default=None, help=f"prior file or folder (default <root>/{DATASET_PRIORS_DIRNAME})")
+    p.add_argument(
+        "--priors", type=Path, default=None, help=f"prior file or folder (default <root>/{DATASET_PRIORS_DIRNAME})"
+    )
     p.add_argument("--aligner", default="controller_em", choices=[a for a in ALIGNERS if a != "annotations"])
     p.add_argument("--alignment-model", default=DEFAULT_CLIP_MODEL, help="CLIP-style model of the clip aligner")
     p.add_argument("--camera", default=None, help="image feature of the clip aligner (default: first camera)")
@@ -288,8 +351,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--report-dir", type=Path, default=None, help="default outputs/casil_annotate/<root name>")
     args = p.parse_args(argv)
     try:
-        annotate(args.root, args.priors, args.aligner, args.alignment_model, args.camera, args.text_encoder,
-                 args.report_dir, args.repo_id)
+        annotate(
+            args.root,
+            args.priors,
+            args.aligner,
+            args.alignment_model,
+            args.camera,
+            args.text_encoder,
+            args.report_dir,
+            args.repo_id,
+        )
     except KeyboardInterrupt:
         sys.exit("casil-annotate: interrupted; the dataset was left as it was.")
 

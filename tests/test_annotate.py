@@ -53,8 +53,14 @@ def colour_dataset(tmp_path_factory):
     for ep, seg in enumerate(lengths):
         labels = np.repeat(np.arange(4), seg)
         for frame in colour_frames(labels, seed=ep):
-            ds.add_frame({"observation.image": frame, "observation.state": rng.normal(size=2).astype(np.float32),
-                          "action": rng.normal(size=2).astype(np.float32), "task": COLOUR_TASK})
+            ds.add_frame(
+                {
+                    "observation.image": frame,
+                    "observation.state": rng.normal(size=2).astype(np.float32),
+                    "action": rng.normal(size=2).astype(np.float32),
+                    "task": COLOUR_TASK,
+                }
+            )
         ds.save_episode()
     ds.finalize()
     return root, [list(np.cumsum([0, *seg[:-1]])) for seg in lengths]
@@ -63,14 +69,29 @@ def colour_dataset(tmp_path_factory):
 def test_clip_aligner_finds_the_coloured_skills(tiny_clip, colour_dataset):
     root, true_starts = colour_dataset
     meta, tasks = _meta(root)
-    result = align_dataset(root, meta.features, tasks, {COLOUR_TASK: TEXTS}, aligner="clip",
-                           alignment_model=str(tiny_clip), use_cache=False, return_scores=True)
+    result = align_dataset(
+        root,
+        meta.features,
+        tasks,
+        {COLOUR_TASK: TEXTS},
+        aligner="clip",
+        alignment_model=str(tiny_clip),
+        use_cache=False,
+        return_scores=True,
+    )
     assert [result.starts[ep] for ep in sorted(result.starts)] == true_starts
     assert result.scores[0].shape == (28, 4)
     # The texts decide: listing them in another order moves the boundaries.
     swapped = [TEXTS[1], TEXTS[0], TEXTS[2], TEXTS[3]]
-    other = align_dataset(root, meta.features, tasks, {COLOUR_TASK: swapped}, aligner="clip",
-                          alignment_model=str(tiny_clip), use_cache=False)
+    other = align_dataset(
+        root,
+        meta.features,
+        tasks,
+        {COLOUR_TASK: swapped},
+        aligner="clip",
+        alignment_model=str(tiny_clip),
+        use_cache=False,
+    )
     assert other.starts != result.starts
 
 
@@ -78,8 +99,16 @@ def test_clip_aligner_errors(tiny_clip, colour_dataset, fetch_dataset, tmp_path)
     root, _ = colour_dataset
     meta, tasks = _meta(root)
     with pytest.raises(AlignmentError, match="not an image feature"):
-        align_dataset(root, meta.features, tasks, {COLOUR_TASK: TEXTS}, aligner="clip",
-                      alignment_model=str(tiny_clip), camera="observation.images.top", use_cache=False)
+        align_dataset(
+            root,
+            meta.features,
+            tasks,
+            {COLOUR_TASK: TEXTS},
+            aligner="clip",
+            alignment_model=str(tiny_clip),
+            camera="observation.images.top",
+            use_cache=False,
+        )
     meta, tasks = _meta(fetch_dataset)
     with pytest.raises(AlignmentError, match="needs camera images"):
         align_dataset(fetch_dataset, meta.features, tasks, {tasks[0]: TEXTS}, aligner="clip", use_cache=False)
@@ -118,7 +147,10 @@ def test_annotate_writes_lerobot_subtask_rows_that_the_annotations_aligner_reads
     rows = read_subtask_rows(root, _meta(root)[0].features)
     assert all(len(r) == 4 for r in rows.values())
     uniform = align_dataset(root, meta.features, tasks, priors, aligner="uniform", use_cache=False)
-    assert align_dataset(root, meta.features, tasks, priors, aligner="annotations", use_cache=False).starts == uniform.starts
+    assert (
+        align_dataset(root, meta.features, tasks, priors, aligner="annotations", use_cache=False).starts
+        == uniform.starts
+    )
 
 
 def test_annotate_failure_leaves_the_dataset_untouched(fetch_dataset, tmp_path, monkeypatch):
@@ -143,8 +175,9 @@ def test_annotations_aligner_maps_paraphrases_and_reports_missing_rows(fetch_dat
     from lerobot_casil.text import embed_texts
 
     embed = lambda texts: embed_texts(texts, "hashing").numpy()  # noqa: E731
-    mapping = map_texts_to_priors(["flip the LIGHT switch", "open the microwave", "kettle to the top burner"],
-                                  priors, embed)
+    mapping = map_texts_to_priors(
+        ["flip the LIGHT switch", "open the microwave", "kettle to the top burner"], priors, embed
+    )
     assert mapping == {"flip the LIGHT switch": 2, "open the microwave": 0, "kettle to the top burner": 1}
     meta, tasks = _meta(fetch_dataset)
     with pytest.raises(AlignmentError, match="no 'language_persistent' column"):
@@ -157,15 +190,28 @@ def test_annotations_aligner_needs_rows_in_every_episode(fetch_dataset, tmp_path
     root = tmp_path / "ds"
     shutil.copytree(fetch_dataset, root)
     meta, tasks = _meta(root)
-    row = {"role": "assistant", "content": "Move the gripper above the block.", "style": "subtask",
-           "timestamp": 0.0, "camera": None, "tool_calls": None}
+    row = {
+        "role": "assistant",
+        "content": "Move the gripper above the block.",
+        "style": "subtask",
+        "timestamp": 0.0,
+        "camera": None,
+        "tool_calls": None,
+    }
     write_subtask_annotations(root, {0: [row]})  # only episode 0 gets a row
     info = json.loads((root / "meta" / "info.json").read_text())
     assert info["features"]["language_persistent"]["dtype"] == "language"
     meta, tasks = _meta(root)
     with pytest.raises(AlignmentError, match="Episode 1 has no subtask rows"):
-        align_dataset(root, meta.features, tasks, {tasks[0]: ["A.", "B."]}, aligner="annotations",
-                      text_encoder="hashing", use_cache=False)
+        align_dataset(
+            root,
+            meta.features,
+            tasks,
+            {tasks[0]: ["A.", "B."]},
+            aligner="annotations",
+            text_encoder="hashing",
+            use_cache=False,
+        )
 
 
 def test_casil_trains_on_annotations(fetch_dataset, tmp_path):

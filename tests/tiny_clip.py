@@ -44,11 +44,25 @@ def build_tiny_clip(folder: Path, steps: int = 150, seed: int = 0) -> Path:
     processor = CLIPProcessor(image_processor=image_processor, tokenizer=tokenizer)
     torch.manual_seed(seed)
     config = CLIPConfig(
-        text_config=dict(vocab_size=len(tokenizer), hidden_size=32, intermediate_size=64, num_hidden_layers=1,
-                         num_attention_heads=2, max_position_embeddings=64, eos_token_id=tokenizer.eos_token_id,
-                         bos_token_id=tokenizer.bos_token_id, pad_token_id=tokenizer.eos_token_id),
-        vision_config=dict(image_size=32, patch_size=8, hidden_size=32, intermediate_size=64, num_hidden_layers=1,
-                           num_attention_heads=2),
+        text_config=dict(
+            vocab_size=len(tokenizer),
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            max_position_embeddings=64,
+            eos_token_id=tokenizer.eos_token_id,
+            bos_token_id=tokenizer.bos_token_id,
+            pad_token_id=tokenizer.eos_token_id,
+        ),
+        vision_config=dict(
+            image_size=32,
+            patch_size=8,
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+        ),
         projection_dim=16,
     )
     model = CLIPModel(config)
@@ -58,8 +72,9 @@ def build_tiny_clip(folder: Path, steps: int = 150, seed: int = 0) -> Path:
         ids = np.arange(len(TEXTS))
         frames = colour_frames(ids, seed=step + 1000 * seed)
         pixels = processor(images=list(frames), return_tensors="pt")["pixel_values"]
-        out = model(input_ids=text["input_ids"], attention_mask=text["attention_mask"], pixel_values=pixels,
-                    return_loss=True)
+        out = model(
+            input_ids=text["input_ids"], attention_mask=text["attention_mask"], pixel_values=pixels, return_loss=True
+        )
         opt.zero_grad()
         out.loss.backward()
         opt.step()

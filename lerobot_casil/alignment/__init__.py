@@ -93,9 +93,7 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
 
     cols = [c for c in ALIGNMENT_COLUMNS if c in features]
     if not cols:
-        raise AlignmentError(
-            f"The dataset at {root} has none of the columns {ALIGNMENT_COLUMNS} needed for alignment."
-        )
+        raise AlignmentError(f"The dataset at {root} has none of the columns {ALIGNMENT_COLUMNS} needed for alignment.")
     table = pads.dataset(Path(root) / "data", format="parquet").to_table(
         columns=["index", "episode_index", "frame_index", "timestamp", "task_index", *cols]
     )
@@ -221,7 +219,7 @@ def align_dataset(
         if aligner == "clip":
             task_starts, task_scores = clip_align([images[ep] for ep in eps], skills, scorer)
         elif aligner == "annotations":
-            embed = (lambda texts: embed_texts(texts, text_encoder).numpy())  # noqa: E731
+            embed = lambda texts: embed_texts(texts, text_encoder).numpy()  # noqa: E731
             task_starts, task_scores = annotation_align(
                 [annotation_rows.get(ep, []) for ep in eps], [data[ep]["timestamp"] for ep in eps], skills, eps, embed
             )

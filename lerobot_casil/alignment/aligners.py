@@ -77,7 +77,12 @@ def hmm_align(
 
 
 def controller_em_align(
-    episodes: list[np.ndarray], num_skills: int, action_dim: int, max_iters: int = 30, ridge: float = 0.1
+    episodes: list[np.ndarray],
+    num_skills: int,
+    action_dim: int,
+    max_iters: int = 30,
+    ridge: float = 0.1,
+    init_starts: list[np.ndarray] | None = None,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -85,6 +90,7 @@ def controller_em_align(
 
     `episodes` hold (T_i, D) frames whose last `action_dim` columns are the actions. `ridge` is the ridge
     penalty per frame of a segment (0.03-0.3 gave the same fetch alignment; much smaller overfits short skills).
+    `init_starts`: where EM starts (default: equal segments); a diagnostic, e.g. to start from known phases.
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -97,7 +103,7 @@ def controller_em_align(
     obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
     act = [f[:, -action_dim:] for f in feats]
     eye = np.eye(obs[0].shape[1])
-    starts = [uniform_starts(len(x), num_skills) for x in feats]
+    starts = init_starts if init_starts is not None else [uniform_starts(len(x), num_skills) for x in feats]
     for _ in range(max_iters):
         controllers = []
         for k in range(num_skills):

@@ -47,7 +47,9 @@ def read_subtask_rows(root: str | Path, features: dict) -> dict[int, list[tuple[
         sel = np.flatnonzero(ep_idx == ep)
         first = int(sel[np.argmin(frame_idx[sel])])  # the persistent slice is the same on every frame
         rows = column[first].as_py() or []
-        subtasks = [(float(r["timestamp"]), r["content"]) for r in rows if r.get("style") == "subtask" and r.get("content")]
+        subtasks = [
+            (float(r["timestamp"]), r["content"]) for r in rows if r.get("style") == "subtask" and r.get("content")
+        ]
         out[int(ep)] = sorted(subtasks)
     return out
 

@@ -47,9 +47,7 @@ def load_episode_images(root: str | Path, features: dict, camera: str, repo_id: 
         import pyarrow.dataset as pads
         from PIL import Image
 
-        table = pads.dataset(root / "data", format="parquet").to_table(
-            columns=["episode_index", "frame_index", camera]
-        )
+        table = pads.dataset(root / "data", format="parquet").to_table(columns=["episode_index", "frame_index", camera])
         ep_idx = table["episode_index"].to_numpy()
         frame_idx = table["frame_index"].to_numpy()
         cells = table[camera].to_pylist()
@@ -57,9 +55,7 @@ def load_episode_images(root: str | Path, features: dict, camera: str, repo_id: 
         for ep in np.unique(ep_idx):
             sel = np.flatnonzero(ep_idx == ep)
             sel = sel[np.argsort(frame_idx[sel])]
-            out[int(ep)] = np.stack(
-                [np.asarray(Image.open(io.BytesIO(cells[i]["bytes"])).convert("RGB")) for i in sel]
-            )
+            out[int(ep)] = np.stack([np.asarray(Image.open(io.BytesIO(cells[i]["bytes"])).convert("RGB")) for i in sel])
         return out
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
