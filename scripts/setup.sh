@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Create the project venv (.venv) with Python 3.12 and install lerobot_casil (editable) with its test extra.
-# Idempotent: an existing .venv with the package installed is reused.
+# Idempotent: an existing .venv is reused, and re-installed into only when pyproject.toml changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -24,8 +24,11 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv with $PY"
   "$PY" -m venv .venv
 fi
-if ! .venv/bin/python -c 'import lerobot_policy_casil' >/dev/null 2>&1; then
+# (Re)install when the package is missing or pyproject.toml changed since the last install (new dependencies).
+STAMP=.venv/.lerobot_casil_pyproject.sha256
+if ! .venv/bin/python -c 'import lerobot_policy_casil' >/dev/null 2>&1 || ! sha256sum -c --status "$STAMP" 2>/dev/null; then
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e ".[test]"
+  sha256sum pyproject.toml >"$STAMP"
 fi
 echo "setup: ready ($(.venv/bin/python --version))"

@@ -66,49 +66,26 @@ def colour_dataset(tmp_path_factory):
     return root, [list(np.cumsum([0, *seg[:-1]])) for seg in lengths]
 
 
+def _clip_align(root, texts, model, **kwargs):
+    meta, tasks = _meta(root)
+    return align_dataset(root, meta.features, tasks, {COLOUR_TASK: texts}, aligner="clip",
+                         alignment_model=str(model), use_cache=False, **kwargs)
+
+
 def test_clip_aligner_finds_the_coloured_skills(tiny_clip, colour_dataset):
     root, true_starts = colour_dataset
-    meta, tasks = _meta(root)
-    result = align_dataset(
-        root,
-        meta.features,
-        tasks,
-        {COLOUR_TASK: TEXTS},
-        aligner="clip",
-        alignment_model=str(tiny_clip),
-        use_cache=False,
-        return_scores=True,
-    )
+    result = _clip_align(root, TEXTS, tiny_clip, return_scores=True)
     assert [result.starts[ep] for ep in sorted(result.starts)] == true_starts
     assert result.scores[0].shape == (28, 4)
     # The texts decide: listing them in another order moves the boundaries.
-    swapped = [TEXTS[1], TEXTS[0], TEXTS[2], TEXTS[3]]
-    other = align_dataset(
-        root,
-        meta.features,
-        tasks,
-        {COLOUR_TASK: swapped},
-        aligner="clip",
-        alignment_model=str(tiny_clip),
-        use_cache=False,
-    )
+    other = _clip_align(root, [TEXTS[1], TEXTS[0], TEXTS[2], TEXTS[3]], tiny_clip)
     assert other.starts != result.starts
 
 
 def test_clip_aligner_errors(tiny_clip, colour_dataset, fetch_dataset, tmp_path):
     root, _ = colour_dataset
-    meta, tasks = _meta(root)
     with pytest.raises(AlignmentError, match="not an image feature"):
-        align_dataset(
-            root,
-            meta.features,
-            tasks,
-            {COLOUR_TASK: TEXTS},
-            aligner="clip",
-            alignment_model=str(tiny_clip),
-            camera="observation.images.top",
-            use_cache=False,
-        )
+        _clip_align(root, TEXTS, tiny_clip, camera="observation.images.top")
     meta, tasks = _meta(fetch_dataset)
     with pytest.raises(AlignmentError, match="needs camera images"):
         align_dataset(fetch_dataset, meta.features, tasks, {tasks[0]: TEXTS}, aligner="clip", use_cache=False)
