@@ -12,8 +12,8 @@ episodes (seeds 1000, 1001, ... of `lerobot-eval`, disjoint from the demo seeds)
 the mean number of subtasks completed (their reward is 1 per newly completed subtask, so `lerobot-eval`'s
 `avg_sum_reward` is that count).
 
-Resumable: a finished cell's result is `<work>/cells/<cell>.json` and is skipped on the next run (delete it to
-redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
+Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
+seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
 and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), bc, hbc, act and diffusion (LeRobot's,
@@ -88,7 +88,8 @@ def dataset(env: str, demos: int, work: Path) -> Path:
 
 
 def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
-    name = f"{method}__{env}__{demos}__s{seed}"
+    # Everything that changes the result is in the name, so a rerun with other settings never reuses a cell.
+    name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
     cell_path = args.work / "cells" / f"{name}.json"
     if cell_path.is_file():
         return json.loads(cell_path.read_text())
