@@ -34,6 +34,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
 from lerobot_casil.alignment import DEFAULT_CLIP_MODEL, Alignment, align_dataset, load_episode_arrays, starts_to_labels
 from lerobot_casil.alignment.aligners import controller_em_align
+from lerobot_casil.annotate import true_starts
 from lerobot_casil.collect import ENVS, PHASES_FILENAME, collect
 
 PARAPHRASES = {
@@ -81,8 +82,7 @@ def score(result, phases: dict, canonical: list[int]) -> dict:
         acc.append(float((labels == true).mean()))
         k = int(true.max()) + 1
         if len(starts) == k and canonical == list(range(k)) and k > 1:
-            true_starts = np.array([int(np.argmax(true == j)) for j in range(k)])
-            e = float(np.abs(true_starts[1:] - np.array(starts[1:])).mean())
+            e = float(np.abs(true_starts(true, k)[1:] - np.array(starts[1:])).mean())
             err.append(e)
             err_pct.append(100 * e / len(true))
     out = {"frame_accuracy": float(np.mean(acc)), "worst_episode_accuracy": float(np.min(acc))}
@@ -128,7 +128,7 @@ def run_env(env: str, args) -> tuple[list, list]:
     n = min(50, max(args.demos))
     # Diagnostic: is the truth a fixed point of the default aligner's EM (model right, search wrong) or not?
     eps = load_episode_arrays(root, meta.features)
-    truth = [np.array([int(np.argmax(np.asarray(phases[str(e)]) == k)) for k in identity]) for e in range(n)]
+    truth = [true_starts(phases[str(e)], len(priors)) for e in range(n)]
     starts, _ = controller_em_align(
         [eps[e]["frames"] for e in range(n)], len(priors), eps[0]["action_dim"], init_starts=truth
     )

@@ -31,13 +31,19 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from lerobot.datasets.language import LANGUAGE_EVENTS, LANGUAGE_PERSISTENT
 
-from lerobot_casil.alignment import ALIGNERS, DEFAULT_CLIP_MODEL, Alignment, align_dataset, starts_to_labels
+from lerobot_casil.alignment import (
+    ALIGNERS,
+    DEFAULT_CLIP_MODEL,
+    Alignment,
+    align_dataset,
+    load_episode_arrays,
+    starts_to_labels,
+)
+from lerobot_casil.collect import PHASES_FILENAME  # the expert's phases; only used to score the report
 from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors
 from lerobot_casil.text import HASHING_ENCODER, MINILM_ID
-
-LANGUAGE_PERSISTENT, LANGUAGE_EVENTS = "language_persistent", "language_events"
-PHASES_FILENAME = "expert_phases.json"  # written by casil-collect; only used to score the report
 
 
 # ---------------------------------------------------------------------------------------------- writing
@@ -294,8 +300,6 @@ def annotate(
 ) -> dict:
     """Align, write the subtask rows, write the report; returns the boundary statistics."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-
-    from lerobot_casil.alignment import load_episode_arrays
 
     root = Path(root)
     meta = LeRobotDatasetMetadata(repo_id, root=root)

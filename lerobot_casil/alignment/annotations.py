@@ -13,18 +13,13 @@ non-empty skills. An episode without subtask rows is an error that names it.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
+from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
+from ..priors import slugify
 from .monotonic import AlignmentError, monotonic_align
-
-LANGUAGE_PERSISTENT = "language_persistent"
-
-
-def _normalise(text: str) -> str:
-    return " ".join(re.findall(r"[a-z0-9]+", text.lower()))
 
 
 def read_subtask_rows(root: str | Path, features: dict) -> dict[int, list[tuple[float, str]]]:
@@ -56,11 +51,11 @@ def read_subtask_rows(root: str | Path, features: dict) -> dict[int, list[tuple[
 
 def map_texts_to_priors(texts: list[str], priors: list[str], embed=None) -> dict[str, int]:
     """Prior index for each annotation text: exact (normalised) match, else nearest by `embed` (texts -> unit rows)."""
-    exact = {_normalise(p): k for k, p in enumerate(priors)}
+    exact = {slugify(p): k for k, p in enumerate(priors)}
     mapping, rest = {}, []
     for t in dict.fromkeys(texts):
-        if _normalise(t) in exact:
-            mapping[t] = exact[_normalise(t)]
+        if slugify(t) in exact:
+            mapping[t] = exact[slugify(t)]
         else:
             rest.append(t)
     if rest:
