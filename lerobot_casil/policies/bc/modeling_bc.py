@@ -72,7 +72,7 @@ class BCPolicy(PreTrainedPolicy):
         self._history_len: Tensor | None = None
         self._task: Tensor | None = None
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One closed-loop step for every env in the batch: (B, 1, action_dim)."""
         obs = observation_inputs(batch)
@@ -87,8 +87,9 @@ class BCPolicy(PreTrainedPolicy):
         self._history, self._history_len, valid = push_history(self._history, self._history_len, token)
         return self._actions(self._task, self._history, valid)[:, -1:]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The next action (B, action_dim), decided afresh at every step (closed loop)."""
-        self.eval()
+        if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
+            self.eval()
         return self.predict_action_chunk(batch)[:, 0]

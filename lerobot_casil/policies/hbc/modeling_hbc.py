@@ -182,7 +182,7 @@ class HBCPolicy(PreTrainedPolicy):
         self._prev_option: Tensor | None = None
         self._task: Tensor | None = None
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the option."""
         first = next(iter(observation_inputs(batch).values()))
@@ -197,10 +197,11 @@ class HBCPolicy(PreTrainedPolicy):
         means = self._action_means(tokens)  # (B, K, A)
         return means[torch.arange(b, device=device), option][:, None]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The next action (B, action_dim), from the option inferred for this step."""
-        self.eval()
+        if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
+            self.eval()
         return self.predict_action_chunk(batch)[:, 0]
 
     def current_options(self) -> list[int]:
