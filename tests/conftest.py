@@ -44,8 +44,9 @@ def make_casil(root, **overrides):
     return make_any("casil", root, **{"text_encoder": "hashing", **overrides})
 
 
-def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None):
-    """Run `policy` on the Fetch env through its pre/post-processors.
+def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None, reset=True):
+    """Run `policy` on the Fetch env through its pre/post-processors (`reset=False`: keep what was set on the
+    policy since its last reset, e.g. skill commands).
 
     Returns the actions (steps, action_dim) and, per step, `probe(policy)` (None when no probe is given).
     """
@@ -58,7 +59,8 @@ def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None):
     pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
     env = FetchPickPlaceEnv(obs_type=obs_type)
     obs, _ = env.reset(seed=seed)
-    policy.reset()
+    if reset:
+        policy.reset()
     actions, probes = [], []
     for _ in range(steps):
         batch = preprocess_observation({k: v[None] for k, v in obs.items()})

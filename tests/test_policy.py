@@ -122,3 +122,96 @@ def test_image_observations_train_and_act(tmp_path):
     assert all(np.isfinite(h["loss"]) for h in history)
     actions, skills = _rollout(policy, meta, steps=5, obs_type="pixels_agent_pos")
     assert actions.shape == (5, 4) and np.all(np.isfinite(actions)) and skills[0] is not None
+
+
+def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trained):
+    """select_action keeps encoded observations and per-episode option embeddings between steps; recomputing
+    each step from the raw observations of the current skill (no cache) must give the same actions and options."""
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.envs.fetch import FetchPickPlaceEnv
+    from lerobot_casil.policies.common.encoders import observation_inputs
+
+    policy, meta, _ = trained
+    cfg, w = policy.config, policy.config.history_length
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    env = FetchPickPlaceEnv()
+    obs, _ = env.reset(seed=5)
+    policy.reset()
+    seen, longest, switches = [], 0, 0
+    for _ in range(40):
+        batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task]})
+        cached = policy.select_action(batch)
+        st = policy._state
+        option, elapsed, chain = int(st.option[0]), int(st.elapsed[0]), int(st.chain[0])
+        seen.append(observation_inputs(batch))
+        longest = max(longest, elapsed)
+        with torch.inference_mode():
+            skill = seen[len(seen) - elapsed :][-w:]  # raw observations of the active skill, last W
+            tokens = torch.cat([policy.obs_encoder(o, (1,)) for o in skill])[None]
+            n = tokens.shape[1]
+            tokens = torch.cat([torch.zeros(1, w - n, cfg.dim_model), tokens], dim=1)  # right-aligned
+            valid = (torch.arange(w) >= w - n)[None]
+            steps = (elapsed - 1 - (w - 1 - torch.arange(w))).clamp(0, cfg.max_skill_steps - 1)[None]
+            option_emb = policy.option_embeddings()
+            task = st.task
+            if elapsed == 1:  # the generator chose this skill from its first observation
+                switches += 1
+                logits, _ = policy._cognition(task, tokens, valid, steps, torch.tensor([chain - 1]), option_emb)
+                assert int(logits.argmax(-1)) == option
+            actions, _ = policy.low_level(option_emb[[option]], policy.goal_text_emb[task], tokens, valid, steps)
+        torch.testing.assert_close(cached, actions[:, -1], rtol=1e-5, atol=1e-6)
+        obs, *_ = env.step(policy_action_to_env(cached, meta))
+    assert longest > w and switches >= 2, (longest, switches)  # the window slid and skills switched
+
+
+def policy_action_to_env(action, meta):
+    """Un-normalise a policy action (MEAN_STD) into the env's action space."""
+    stats = meta.stats["action"]
+    return (action[0].numpy() * np.asarray(stats["std"]) + np.asarray(stats["mean"])).astype(np.float32)
+
+
+def test_set_skill_and_skill_order_steer_the_skills(trained):
+    policy, meta, _ = trained
+    priors = policy.config.task_priors[policy.tasks[0]]
+    order = [priors[2], priors[0], priors[3]]  # an order the demos never show
+    policy.reset()
+    policy.set_skill_order(order)
+    _, skills = rollout(policy, meta.stats, steps=40, probe=lambda p: p.current_skill, reset=False)
+    assert list(dict.fromkeys(skills))[: len(order)] == order
+
+    def switch_at_5(p):
+        if p._state is not None and int(p._state.elapsed[0]) == 5 and p.current_skill == priors[0]:
+            p.set_skill(3)  # by index: the last skill, from the next step on
+        return p.current_skill
+
+    policy.reset()
+    _, skills = rollout(policy, meta.stats, steps=12, probe=switch_at_5, reset=False)
+    assert skills[:5] == [priors[0]] * 5 and skills[5] == priors[3], skills
+
+
+def test_unknown_skill_is_a_clear_error_listing_the_known_skills(trained):
+    policy, meta, _ = trained
+    priors = policy.config.task_priors[policy.tasks[0]]
+    rollout(policy, meta.stats, steps=1)
+    with pytest.raises(ValueError, match="Unknown skill 'Dance.'.*Known skills") as err:
+        policy.set_skill("Dance.")
+    assert priors[0] in str(err.value)
+    with pytest.raises(ValueError, match="out of range"):
+        policy.set_skill(7)
+    with pytest.raises(ValueError, match="skill_order entry 'Dance.'"):
+        type(policy.config)(task_priors=policy.config.task_priors, skill_order=["Dance."])
+    policy.reset()
+
+
+def test_skill_order_config_is_applied_at_every_episode(trained):
+    policy, meta, _ = trained
+    priors = policy.config.task_priors[policy.tasks[0]]
+    policy.config.skill_order = ["3", priors[1]]
+    try:
+        for seed in (3, 4):
+            _, skills = rollout(policy, meta.stats, steps=30, seed=seed, probe=lambda p: p.current_skill)
+            assert list(dict.fromkeys(skills))[:2] == [priors[3], priors[1]]
+    finally:
+        policy.config.skill_order = []

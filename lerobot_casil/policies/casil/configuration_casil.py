@@ -6,6 +6,7 @@ from lerobot_casil.alignment.aligners import ALIGNERS
 from lerobot_casil.alignment.vision_language import DEFAULT_CLIP_MODEL
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
+from lerobot_casil.priors import slugify
 from lerobot_casil.text import MINILM_ID
 
 
@@ -54,6 +55,11 @@ class CasILConfig(CommonPolicyConfig):
             remaining steps.
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
+        skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
+            this order in every episode, replacing the cognition generator's choices; the low level still
+            decides when each one ends. Empty (default): the generator decides. From the command line:
+            `lerobot-eval --policy.path=... --policy.skill_order='[2,0,1,3]'`. In Python:
+            `policy.set_skill(...)` / `policy.set_skill_order([...])`.
 
         The shared fields (history_length, dim_model, n_heads, n_layers, dim_feedforward, image_embed_dim,
         vision_backbone, dropout, action_loss, optimizer_* and scheduler_*) are documented in
@@ -84,6 +90,7 @@ class CasILConfig(CommonPolicyConfig):
     # Inference.
     termination_threshold: float = 0.5
     max_duration_factor: float = 2.0
+    skill_order: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         super().__post_init__()
@@ -96,3 +103,10 @@ class CasILConfig(CommonPolicyConfig):
         for task, skills in self.task_priors.items():
             if not skills:
                 raise ValueError(f"task_priors[{task!r}] is empty: every task needs at least one skill.")
+        self.skill_order = [str(x) for x in self.skill_order]
+        for task, skills in self.task_priors.items():
+            known = {slugify(x) for x in skills}
+            for x in self.skill_order:
+                if not (x.strip().isdigit() and int(x) < len(skills)) and slugify(x) not in known:
+                    raise ValueError(f"skill_order entry {x!r} is not a skill of task {task!r}. Known skills "
+                                     f"(text or 0-{len(skills) - 1}): {skills}")

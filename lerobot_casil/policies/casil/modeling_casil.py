@@ -16,10 +16,12 @@ the prior texts with each demo once, before training (`lerobot_casil.alignment`)
 the `index` column every LeRobot batch carries.
 """
 
+import json
 import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -28,6 +30,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_casil.alignment import align_dataset
+from lerobot_casil.model_card import ALIGNMENT_SUMMARY_FILENAME
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
 from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.sequence import (
@@ -37,7 +40,13 @@ from lerobot_casil.policies.common.sequence import (
     window_validity,
 )
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
-from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, PriorFileError, load_task_priors, option_vocabulary
+from lerobot_casil.priors import (
+    DATASET_PRIORS_DIRNAME,
+    PriorFileError,
+    load_task_priors,
+    option_vocabulary,
+    slugify,
+)
 from lerobot_casil.text import embed_texts
 
 logger = logging.getLogger(__name__)
@@ -109,12 +118,35 @@ class SkillPolicy(nn.Module):
         self.action_head = nn.Linear(d, action_dim)
         self.remaining_head = nn.Linear(d, 1)
 
+    def condition(self, option: Tensor, goal_text: Tensor) -> Tensor:
+        """The first token: option (B, d) plus the projected goal text (B, Dt). Fixed for a whole skill."""
+        return option + self.goal_proj(goal_text)
+
+    def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor) -> tuple[Tensor, Tensor]:
+        """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W)."""
+        h = self.body(first, obs_tokens, obs_valid, obs_steps)
+        return self.action_head(h), self.remaining_head(h).squeeze(-1)
+
     def forward(
         self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """option (B, d), goal_text (B, Dt), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining) (B, W)."""
-        h = self.body(option + self.goal_proj(goal_text), obs_tokens, obs_valid, obs_steps)
-        return self.action_head(h), self.remaining_head(h).squeeze(-1)
+        return self.act(self.condition(option, goal_text), obs_tokens, obs_valid, obs_steps)
+
+
+class _CognitionPass(NamedTuple):
+    """A training batch's aligned targets, skill-local windows and the cognition generator's output."""
+
+    option: Tensor  # (B,) aligned option of each frame
+    task: Tensor  # (B,) task id
+    start: Tensor  # (B,) first frame of the frame's skill
+    end: Tensor  # (B,) one past its last frame
+    frames: Tensor  # (B, W) frame index of each window slot
+    valid: Tensor  # (B, W) bool: slot is a real frame of the current skill
+    steps: Tensor  # (B, W) step index inside the skill
+    tokens: Tensor  # (B, W, d) encoded observations
+    option_emb: Tensor  # (V, d)
+    logits: Tensor  # (B, V) generator scores
+    log_duration: Tensor  # (B,) predicted log(1 + H)
 
 
 @dataclass
@@ -129,6 +161,10 @@ class _RolloutState:
     history: Tensor  # (B, W, d) encoded observations of the active skill (right-aligned)
     history_len: Tensor  # (B,) valid entries at the right end of `history`
     task: Tensor  # (B,) task id
+    option_emb: Tensor  # (V, d) option embeddings, computed once per episode (weights are frozen at run time)
+    commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
+    first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
+    slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
 
 
 class CasILPolicy(PreTrainedPolicy):
@@ -165,8 +201,8 @@ class CasILPolicy(PreTrainedPolicy):
         self._has_alignment = False
         if dataset_meta is not None:
             self._setup_alignment(dataset_meta)
-        self._state: _RolloutState | None = None
         self._task_ids = TaskResolver(self.tasks, "CasIL")
+        self.reset()
 
     # ------------------------------------------------------------------ setup
     def _read_priors(self, dataset_meta) -> tuple[Tensor, Tensor]:
@@ -201,7 +237,9 @@ class CasILPolicy(PreTrainedPolicy):
         self.register_buffer("task_num_skills", valid.sum(1), persistent=False)
 
     def _setup_alignment(self, dataset_meta) -> None:
-        """Align every training episode with its task's priors and build per-frame lookup tables by `index`."""
+        """Align every episode of the dataset with its task's priors and build per-frame lookup tables by `index`.
+        Called for the training dataset; calling it with another dataset of the same tasks (held-out demos) makes
+        `cognition_predictions` score the generator there."""
         names = {int(r.task_index): t for t, r in dataset_meta.tasks.iterrows()} if dataset_meta.tasks is not None else {}
         if not names or dataset_meta.total_frames == 0:
             raise ValueError(f"The dataset at {dataset_meta.root} has no frames; CasIL cannot train on it.")
@@ -223,6 +261,7 @@ class CasILPolicy(PreTrainedPolicy):
             text_encoder=self.config.text_encoder,
         )
         self.alignment = alignment
+        self.alignment_summary = self._summarize_alignment(alignment, Path(dataset_meta.root))
         n = dataset_meta.total_frames
         tables = {k: torch.full((n,), -1, dtype=torch.long) for k in ("option", "pos", "start", "end", "task", "frame")}
         from_index = dict(
@@ -245,6 +284,29 @@ class CasILPolicy(PreTrainedPolicy):
         for k, v in tables.items():
             self.register_buffer(f"_frame_{k}", v, persistent=False)
         self._has_alignment = True
+
+    def _summarize_alignment(self, alignment, root: Path) -> dict:
+        """Skill starts and durations per task, scored against the expert's true phases when the dataset has
+        them (casil-collect writes them); saved with checkpoints and shown on the model card."""
+        from lerobot_casil.annotate import boundary_statistics
+        from lerobot_casil.collect import PHASES_FILENAME
+
+        phases_path = root / PHASES_FILENAME
+        phases = json.loads(phases_path.read_text()) if phases_path.is_file() else None
+        return {"aligner": self.config.aligner,
+                "tasks": boundary_statistics(alignment, self.config.task_priors, phases)}
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        if self._has_alignment:  # what the demos were split into: for the model card and for people
+            (Path(save_directory) / ALIGNMENT_SUMMARY_FILENAME).write_text(json.dumps(self.alignment_summary, indent=2))
+
+    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
+        """LeRobot's card plus the tasks' priors, the alignment of the demos and how to steer the skills."""
+        from lerobot_casil.model_card import build_model_card
+
+        summary = self.alignment_summary if self._has_alignment else None
+        return build_model_card(self.config, dataset_repo_id, license, tags, cfg, dataset_meta, summary)
 
     # ------------------------------------------------------------------ shared pieces
     def get_optim_params(self) -> dict:
@@ -269,7 +331,8 @@ class CasILPolicy(PreTrainedPolicy):
         )
 
     # ------------------------------------------------------------------ training
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+    def _cognition_pass(self, batch: dict[str, Tensor], chain_dropout: float = 0.0):
+        """Aligned targets of the batch's frames, their skill-local windows and the generator's output."""
         if not self._has_alignment:
             raise RuntimeError("This CasIL policy was created without its training dataset; it cannot compute a loss.")
         cfg = self.config
@@ -289,9 +352,23 @@ class CasILPolicy(PreTrainedPolicy):
 
         option_emb = self.option_embeddings()
         chain_len = pos
-        if self.training and cfg.chain_dropout > 0:
-            chain_len = torch.where(torch.rand(b, device=pos.device) < cfg.chain_dropout, 0, pos)
+        if chain_dropout > 0:
+            chain_len = torch.where(torch.rand(b, device=pos.device) < chain_dropout, 0, pos)
         logits, log_duration = self._cognition(task, tokens, valid, steps, chain_len, option_emb)
+        return _CognitionPass(option, task, start, end, frames, valid, steps, tokens, option_emb, logits, log_duration)
+
+    @torch.no_grad()
+    def cognition_predictions(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """(aligned option, generator's predicted option) per frame of a batch of the aligned dataset, with the
+        option chain teacher-forced as in training: how well the generator recognises the skills."""
+        p = self._cognition_pass(batch)
+        return p.option, p.logits.argmax(-1)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        cfg = self.config
+        p = self._cognition_pass(batch, chain_dropout=cfg.chain_dropout if self.training else 0.0)
+        option, start, end, frames, valid, steps, tokens = p.option, p.start, p.end, p.frames, p.valid, p.steps, p.tokens
+        option_emb, logits, log_duration, task, b = p.option_emb, p.logits, p.log_duration, p.task, p.option.shape[0]
         cognition_loss = F.cross_entropy(logits, option)
         duration_loss = F.mse_loss(log_duration, torch.log1p((end - start).float()))
 
@@ -322,11 +399,64 @@ class CasILPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ inference
     def reset(self):
-        """Forget the option chain, the active skill and its history (call at every episode start)."""
+        """Forget the option chain, the active skill, its history and any run-time skill commands (call at every
+        episode start). `config.skill_order`, if set, is commanded again from the next step."""
         self._state = None
+        self._pending_commands: list[tuple] = []
+
+    # ------------------------------------------------------------------ steering
+    def resolve_skill(self, task: int, skill: int | str) -> int:
+        """Option id of `skill` (its text, or its 0-based position in the task's prior list) for task id `task`."""
+        priors = self.config.task_priors[self.tasks[task]]
+        if isinstance(skill, str) and skill.strip().isdigit():
+            skill = int(skill)
+        if isinstance(skill, int):
+            if not 0 <= skill < len(priors):
+                raise ValueError(f"Skill index {skill} is out of range: task {self.tasks[task]!r} has "
+                                 f"{len(priors)} skills (0-{len(priors) - 1}): {priors}")
+            return self.options.index(priors[skill])
+        matches = [p for p in priors if p == skill] or [p for p in priors if slugify(p) == slugify(skill)]
+        if not matches:
+            raise ValueError(f"Unknown skill {skill!r} for task {self.tasks[task]!r}. Known skills: {priors}")
+        return self.options.index(matches[0])
+
+    def set_skill(self, skill: int | str, env_index: int | None = None) -> None:
+        """Switch to `skill` (its text or 0-based index in the task's priors) at the next step, instead of what
+        the cognition generator would choose; afterwards the generator (or any commanded order) takes over
+        again. `env_index` None: every env of the batch. Raises ValueError, listing the known skills, for an
+        unknown skill (checked at once when the task is known, i.e. after the episode's first step)."""
+        self._command(("now", [skill], env_index))
+
+    def set_skill_order(self, skills: list[int | str], env_index: int | None = None) -> None:
+        """Run `skills` (texts or indices), in this order, at the next skill boundaries: the active skill
+        finishes as usual, then each commanded skill replaces the generator's choice. An empty list hands
+        control back to the generator."""
+        self._command(("order", list(skills), env_index))
+
+    def _command(self, command: tuple) -> None:
+        if not hasattr(self, "_pending_commands"):
+            self._pending_commands = []
+        self._pending_commands.append(command)
+        if self._state is not None:
+            self._apply_commands()
+
+    @torch.inference_mode()  # the rollout state is made of inference tensors, which only change in this mode
+    def _apply_commands(self) -> None:
+        st = self._state
+        commands, self._pending_commands = self._pending_commands, []  # a bad command is dropped, not retried
+        for kind, skills, env_index in commands:
+            rows = range(len(st.commanded)) if env_index is None else [env_index]
+            resolved = {i: [self.resolve_skill(int(st.task[i]), x) for x in skills] for i in rows}  # may raise
+            for i, ids in resolved.items():
+                if kind == "now":
+                    st.commanded[i] = ids + st.commanded[i]
+                    st.need_new[i] = True
+                else:
+                    st.commanded[i] = ids
 
     def _new_state(self, b: int, task: Tensor) -> _RolloutState:
         dev, w, d = task.device, self.config.history_length, self.config.dim_model
+        option_emb = self.option_embeddings()
         zeros = torch.zeros(b, dtype=torch.long, device=dev)
         return _RolloutState(
             option=zeros.clone(),
@@ -337,9 +467,13 @@ class CasILPolicy(PreTrainedPolicy):
             history=torch.zeros(b, w, d, device=dev),
             history_len=zeros.clone(),
             task=task,
+            option_emb=option_emb,
+            commanded=[[self.resolve_skill(int(t), x) for x in self.config.skill_order] for t in task.tolist()],
+            first=torch.zeros(b, d, device=dev),
+            slot_age=torch.arange(w - 1, -1, -1, device=dev),
         )
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the skill state."""
         cfg = self.config
@@ -348,43 +482,49 @@ class CasILPolicy(PreTrainedPolicy):
         device = next(iter(obs.values())).device
         if self._state is None or self._state.history.shape[0] != b:
             self._state = self._new_state(b, self._task_ids(batch, b, device))
+        if getattr(self, "_pending_commands", None):
+            self._apply_commands()
         st = self._state
-        w = cfg.history_length
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
         st.elapsed = torch.where(new, 0, st.elapsed)
         st.history_len = torch.where(new, 0, st.history_len)
         st.history, st.history_len, valid = push_history(st.history, st.history_len, token)
-        slots = torch.arange(w, device=device)
-        steps = (st.elapsed[:, None] - (w - 1 - slots)[None]).clamp(0, cfg.max_skill_steps - 1)
+        steps = (st.elapsed[:, None] - st.slot_age[None]).clamp(0, cfg.max_skill_steps - 1)
 
-        option_emb = self.option_embeddings()
+        option_emb = st.option_emb
         if bool(new.any()):
             idx = new.nonzero().squeeze(1)
             k_max = self.task_option_ids.shape[1]
             logits, log_duration = self._cognition(
                 st.task[idx], st.history[idx], valid[idx], steps[idx], st.chain[idx].clamp(max=k_max), option_emb
             )
-            st.option[idx] = logits.argmax(-1)
+            chosen = logits.argmax(-1)
+            for j, i in enumerate(idx.tolist()):
+                if st.commanded[i]:  # a commanded skill replaces the generator's choice
+                    chosen[j] = st.commanded[i].pop(0)
+            st.option[idx] = chosen
+            st.first[idx] = self.low_level.condition(option_emb[chosen], self.goal_text_emb[st.task[idx]])
             st.duration[idx] = torch.expm1(log_duration).clamp(min=1.0)
             st.chain[idx] += 1
             st.need_new = torch.zeros_like(new)
 
-        actions, log_remaining = self.low_level(
-            option_emb[st.option], self.goal_text_emb[st.task], st.history, valid, steps
-        )
+        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         has_next = st.chain < self.task_num_skills[st.task]
+        if any(st.commanded):  # commanded skills may go beyond the prior's K
+            has_next = has_next | torch.tensor([bool(q) for q in st.commanded], device=device)
         done = (remaining < cfg.termination_threshold) | (st.elapsed >= cfg.max_duration_factor * st.duration)
         st.need_new = has_next & done
         return actions[:, -1:]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The next action (B, action_dim). CasIL decides afresh at every step (closed loop), so no queue."""
-        self.eval()
+        if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
+            self.eval()
         return self.predict_action_chunk(batch)[:, 0]
 
     def current_skills(self) -> list[dict]:

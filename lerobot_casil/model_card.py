@@ -1,0 +1,196 @@
+"""The Hub model card of a CasIL checkpoint: LeRobot's card plus what makes CasIL readable, its skills.
+
+`CasILPolicy.generate_model_card` (called by `lerobot-train ... --policy.push_to_hub=true`) builds it from the
+policy; `casil-card` rebuilds it for a saved checkpoint folder, e.g. once `lerobot-eval` results exist:
+
+    casil-card outputs/train/casil/checkpoints/last/pretrained_model --eval-info outputs/eval/casil/eval_info.json
+    hf upload <user>/<repo> outputs/train/casil/checkpoints/last/pretrained_model
+
+Sections added to LeRobot's card: the tasks and their cognition priors, how the training demos were split into
+those skills (the aligner, mean skill starts and durations, and the error against the expert's true phases when
+the dataset had them), the evaluation table (from `lerobot-eval`'s eval_info.json files, when given), how to
+reproduce and how to steer the skills. The Hub's card validation needs the network; offline it is skipped with
+a warning, never a crash.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from huggingface_hub import ModelCard, ModelCardData
+
+logger = logging.getLogger(__name__)
+ALIGNMENT_SUMMARY_FILENAME = "alignment_summary.json"  # written next to model.safetensors at training time
+
+
+def priors_section(task_priors: dict[str, list[str]]) -> list[str]:
+    lines = ["## Tasks and cognition priors", "",
+             "Each task's skills, in the order the policy runs them (one option each):", ""]
+    for task, skills in task_priors.items():
+        lines += [f"**{task}**", ""] + [f"{k + 1}. {s}" for k, s in enumerate(skills)] + [""]
+    return lines
+
+
+def alignment_section(summary: dict | None) -> list[str]:
+    lines = ["## Skill alignment of the training demos", ""]
+    if not summary:
+        return lines + ["No alignment summary was saved with this checkpoint.", ""]
+    lines += [f"Aligner: `{summary.get('aligner', '?')}` (how the unlabeled demos were split into the skills).", ""]
+    for task, entry in summary.get("tasks", {}).items():
+        lines += [f"**{task}**: {entry['episodes']} episodes, mean length {entry['mean_length']:.1f} frames.", ""]
+        if "frame_accuracy" in entry:
+            lines += [
+                f"Against the expert's true phases ({entry['scored_episodes']} episodes): per-frame skill accuracy "
+                f"{100 * entry['frame_accuracy']:.1f} %, mean boundary error {entry['boundary_error_frames']:.1f} "
+                f"frames ({entry['boundary_error_pct']:.2f} % of the episode).",
+                "",
+            ]
+        lines += ["| skill | mean start (% of episode) | mean duration (frames) |", "|---|---|---|"]
+        lines += [f"| {r['skill']} | {r['mean_start_pct']:.1f} | {r['mean_duration']:.1f} +- {r['std_duration']:.1f} |"
+                  for r in entry["skills"]]
+        lines.append("")
+    return lines
+
+
+def evaluation_section(eval_infos: dict[str, dict] | None, repo_id: str | None) -> list[str]:
+    lines = ["## Evaluation", ""]
+    if not eval_infos:
+        target = repo_id or "<this checkpoint>"
+        return lines + [
+            "Not evaluated in this card yet. Evaluate with "
+            f"`lerobot-eval --policy.path={target} --env.type=<env> --eval.n_episodes=50`, then rebuild the card "
+            "with `casil-card <checkpoint folder> --eval-info <eval_info.json>`.",
+            "",
+        ]
+    lines += ["| evaluation | episodes | success (%) | mean summed reward |", "|---|---|---|---|"]
+    for name, info in eval_infos.items():
+        o = info.get("overall", info)
+        lines.append(f"| {name} | {o.get('n_episodes', '?')} | {o.get('pc_success', float('nan')):.1f} "
+                     f"| {o.get('avg_sum_reward', float('nan')):.2f} |")
+    return lines + [""]
+
+
+def usage_section(config, repo_id: str | None, cfg=None) -> list[str]:
+    target = repo_id or "<user>/<repo>"
+    task = next(iter(config.task_priors), "<task>")
+    first = (config.task_priors.get(task) or ["<skill>"])[-1]
+    train = ""
+    if cfg is not None:
+        train = (f"lerobot-train --policy.type=casil --dataset.repo_id={cfg.dataset.repo_id} "
+                 f"--steps={cfg.steps} --batch_size={cfg.batch_size} --seed={cfg.seed} "
+                 f"--policy.aligner={config.aligner} --policy.history_length={config.history_length}")
+    lines = ["## Reproduce and use", ""]
+    if train:
+        lines += ["Trained with (LeRobot + `pip install lerobot_policy_casil`):", "", "```bash", train, "```", ""]
+    lines += [
+        "Load and run; steer the skills by text or index (the low level still decides when each one ends):",
+        "",
+        "```python",
+        "from lerobot.policies.factory import get_policy_class",
+        "import lerobot_policy_casil  # registers the casil policy type",
+        "",
+        f'policy = get_policy_class("casil").from_pretrained("{target}")',
+        "policy.reset()",
+        f'policy.set_skill({first!r})          # switch now',
+        "policy.set_skill_order([2, 0, 1])   # the next skills, in this order",
+        "```",
+        "",
+        f"From the command line: `lerobot-eval --policy.path={target} --policy.skill_order='[2,0,1,3]' ...`.",
+        "",
+    ]
+    return lines
+
+
+def casil_sections(config, alignment_summary: dict | None, eval_infos: dict | None = None, cfg=None) -> str:
+    repo_id = getattr(config, "repo_id", None)
+    lines = ["# CasIL: skills from human cognition priors", "",
+             "A two-level policy (Chen et al., AAAI 2024): a cognition generator picks the next skill from the "
+             "task's ordered, human-written skill list; a skill-conditioned causal transformer acts until the "
+             "skill ends.", ""]
+    lines += priors_section(config.task_priors) + alignment_section(alignment_summary)
+    lines += evaluation_section(eval_infos, repo_id) + usage_section(config, repo_id, cfg)
+    return "\n".join(lines)
+
+
+def validate_if_online(card: ModelCard) -> bool:
+    """Run the Hub's card validation; when the Hub cannot be reached (offline), warn and return False."""
+    try:
+        card.validate()
+        return True
+    except ValueError:
+        raise  # the Hub looked at the card and rejected it: a real error
+    except Exception as e:  # noqa: BLE001  (offline mode, no network, timeouts: all mean "not checked")
+        logger.warning(f"Model card not validated: the Hub's validation needs the network ({type(e).__name__}).")
+        return False
+
+
+def build_model_card(policy_config, dataset_repo_id: str, license: str | None, tags: list[str] | None,
+                     cfg=None, dataset_meta=None, alignment_summary: dict | None = None,
+                     eval_infos: dict | None = None) -> ModelCard:
+    """LeRobot's model card (same metadata and template) with the CasIL sections appended."""
+    from importlib.resources import files
+
+    from lerobot.policies.pretrained import _build_card_context
+
+    card_data = ModelCardData(
+        license=license or "apache-2.0",
+        library_name="lerobot",
+        pipeline_tag="robotics",
+        tags=sorted(set(tags or []).union({"robotics", "lerobot", "casil", "skill-imitation"})),
+        model_name="casil",
+        datasets=dataset_repo_id,
+    )
+    context = _build_card_context(cfg, dataset_meta, policy_config.input_features, policy_config.output_features)
+    context["policy_repo_id"] = getattr(policy_config, "repo_id", None)
+    context["base_model"] = None
+    template = files("lerobot.templates").joinpath("lerobot_modelcard_template.md").read_text(encoding="utf-8")
+    base = ModelCard.from_template(card_data, template_str=template, **context)
+    card = ModelCard(base.content.rstrip() + "\n\n" + casil_sections(policy_config, alignment_summary, eval_infos, cfg))
+    validate_if_online(card)
+    return card
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="casil-card", description="Write the model card (README.md) of a saved CasIL "
+                                "checkpoint folder, with lerobot-eval results if given.")
+    p.add_argument("checkpoint", type=Path, help="folder with config.json and model.safetensors")
+    p.add_argument("--eval-info", type=Path, nargs="*", default=[],
+                   help="eval_info.json files written by lerobot-eval (one table row each)")
+    p.add_argument("--dataset-repo-id", default=None, help="dataset the policy was trained on (card metadata)")
+    args = p.parse_args(argv)
+
+    from lerobot.configs import PreTrainedConfig
+
+    import lerobot_casil  # noqa: F401  (registers the policy types)
+
+    if not (args.checkpoint / "config.json").is_file():
+        raise SystemExit(f"casil-card: {args.checkpoint} has no config.json; give a saved checkpoint folder "
+                         "(e.g. outputs/train/<run>/checkpoints/last/pretrained_model).")
+    config = PreTrainedConfig.from_pretrained(args.checkpoint)
+    if config.type != "casil":
+        raise SystemExit(f"casil-card: {args.checkpoint} holds a {config.type!r} policy, not casil.")
+    summary_path = args.checkpoint / ALIGNMENT_SUMMARY_FILENAME
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
+    eval_infos = {}
+    for path in args.eval_info:
+        if not path.is_file():
+            raise SystemExit(f"casil-card: no eval_info file at {path}")
+        eval_infos[path.parent.name or path.stem] = json.loads(path.read_text())
+    cfg = None
+    train_cfg = args.checkpoint / "train_config.json"
+    repo = args.dataset_repo_id
+    if train_cfg.is_file() and repo is None:
+        repo = json.loads(train_cfg.read_text()).get("dataset", {}).get("repo_id")
+    card = build_model_card(config, repo or "unknown", config.license, config.tags, cfg, None, summary, eval_infos)
+    out = args.checkpoint / "README.md"
+    tmp = out.with_suffix(".md.tmp")
+    card.save(str(tmp))
+    tmp.replace(out)
+    print(f"casil-card: wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,185 @@
+"""`casil-rollout`: evaluation rollouts of a trained CasIL checkpoint that show and steer its skills.
+
+    casil-rollout --policy.path outputs/train/casil/checkpoints/last/pretrained_model --env kitchen \\
+        --episodes 10 --out outputs/rollouts/kitchen
+    casil-rollout --policy.path ... --env kitchen --skill-order 2 0 1 3      # command an order (texts or indices)
+
+For every episode it writes `episode_<i>.mp4` (unless `--no-video`): each frame carries the active skill's text
+and a timeline bar of the skills so far (one colour per skill of the prior), and `episode_<i>_skills.json`:
+the skill switches (step, position in the prior, text), success, subtasks completed and, for kitchen, the
+order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
+mean subtasks completed and, with `--skill-order`, how often the completed subtasks followed the commanded
+order. Evaluation seeds start at `--seed` (1000, as lerobot-eval). The policy's pre/post-processors come from
+the checkpoint folder (lerobot-train saves them there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+ENV_CONFIGS = {"kitchen": "casil_kitchen", "fetch": "casil_fetch", "maze": "casil_maze"}
+# The i-th skill of each env's prior file is this subtask (kitchen is the only env whose subtasks can be done
+# in any order; fetch and maze fix the order in the env itself).
+KITCHEN_SKILL_SUBTASK = ["microwave", "kettle", "light switch", "slide cabinet"]
+PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+
+
+def overlay(frame: np.ndarray, text: str, positions: list[int], total_steps: int, num_skills: int) -> np.ndarray:
+    """The frame with a caption (the active skill) on top and a timeline bar (one colour per skill) below."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    h, w = frame.shape[:2]
+    caption_h, bar_h = max(14, h // 12), max(6, h // 24)
+    canvas = Image.new("RGB", (w, h + caption_h + bar_h), (0, 0, 0))
+    canvas.paste(Image.fromarray(frame), (0, caption_h))
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default(size=max(9, caption_h - 4))
+    colour = PALETTE[positions[-1] % len(PALETTE)] if positions else (255, 255, 255)
+    draw.text((3, 1), text, fill=colour, font=font)
+    y0 = h + caption_h
+    for step, pos in enumerate(positions):  # one column per step, scaled to the episode's step limit
+        x0, x1 = int(step * w / total_steps), int((step + 1) * w / total_steps)
+        draw.rectangle([x0, y0, max(x0, x1 - 1), y0 + bar_h - 1], fill=PALETTE[pos % len(PALETTE)])
+    return np.asarray(canvas)
+
+
+def load_policy(path: Path):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    import lerobot_casil  # noqa: F401  (registers the policy types)
+
+    config = PreTrainedConfig.from_pretrained(path)
+    if config.type != "casil":
+        raise SystemExit(f"casil-rollout: {path} holds a {config.type!r} policy; this command shows CasIL skills.")
+    policy = get_policy_class("casil").from_pretrained(path)
+    policy.config.device = "cpu"
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path))
+    return policy, pre, post
+
+
+def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video: bool) -> tuple[dict, list]:
+    from lerobot.envs.utils import preprocess_observation
+
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    if skill_order:
+        policy.set_skill_order(skill_order)
+    task = env.task
+    frames, positions, switches, last = [], [], [], None
+    total_reward, terminated, truncated, step = 0.0, False, False, 0
+    num_skills = len(policy.config.task_priors[policy.tasks[0]])
+    while not (terminated or truncated):
+        batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [task]})
+        action = post(policy.select_action(batch))
+        skill = policy.current_skills()[0]
+        if (skill["position"], skill["option"]) != last:
+            switches.append({"step": step, "position": skill["position"], "skill": skill["option"],
+                             "text": skill["text"]})
+            last = (skill["position"], skill["option"])
+        prior = policy.config.task_priors[policy.tasks[int(policy._state.task[0])]]
+        positions.append(prior.index(skill["text"]) if skill["text"] in prior else skill["position"])
+        if video:
+            frames.append(overlay(env.render(), skill["text"], positions, env._max_episode_steps, num_skills))
+        obs, reward, terminated, truncated, info = env.step(action.numpy()[0])
+        total_reward += float(reward)
+        step += 1
+    record = {"seed": seed, "steps": step, "success": bool(info.get("is_success", False)),
+              "subtasks_completed": int(info.get("subtasks_completed", 0)), "sum_reward": total_reward,
+              "skill_order": skill_order, "switches": switches}
+    if hasattr(env, "completed"):
+        record["completed_subtasks"] = list(env.completed)
+    return record, frames
+
+
+def followed_order(record: dict, commanded: list[int]) -> int:
+    """How many of the first commanded (kitchen) subtasks were completed first, in the commanded order."""
+    done = record.get("completed_subtasks", [])
+    wanted = [KITCHEN_SKILL_SUBTASK[k] for k in commanded]
+    n = 0
+    for got, want in zip(done, wanted, strict=False):
+        if got != want:
+            break
+        n += 1
+    return n
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="casil-rollout", description=__doc__.split("\n\n")[0])
+    p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="CasIL checkpoint folder")
+    p.add_argument("--env", choices=sorted(ENV_CONFIGS), required=True)
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=1000, help="first evaluation seed (lerobot-eval's default)")
+    p.add_argument("--skill-order", nargs="*", default=[], help="commanded skills, texts or 0-based indices")
+    p.add_argument("--out", type=Path, required=True, help="output folder (created; existing files are replaced)")
+    p.add_argument("--no-video", action="store_true", help="write the JSON files only")
+    p.add_argument("--video-size", type=int, default=256, help="rendered frame size for state-only policies")
+    args = p.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+    from lerobot.envs.configs import EnvConfig
+
+    import lerobot_casil.envs.configs  # noqa: F401  (registers the env types)
+
+    if not (args.policy_path / "config.json").is_file():
+        raise SystemExit(f"casil-rollout: {args.policy_path} has no config.json; give a saved checkpoint folder.")
+    if args.episodes < 1:
+        raise SystemExit("casil-rollout: --episodes must be >= 1")
+    policy, pre, post = load_policy(args.policy_path)
+    policy.eval()
+    # Validate the commanded skills before any rollout (a clear error listing the known skills).
+    prior = policy.config.task_priors[policy.tasks[0]]
+    order_ids = [policy.resolve_skill(0, s) for s in args.skill_order]
+    order_positions = [prior.index(policy.options[i]) for i in order_ids]
+    image_keys = list(policy.config.image_features)
+    env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
+        obs_type="pixels_agent_pos" if image_keys else "state",
+        image_size=policy.config.image_features[image_keys[0]].shape[-1] if image_keys else args.video_size,
+    )
+    env = env_cfg.make_one()
+    args.out.mkdir(parents=True, exist_ok=True)
+    records = []
+    t0 = time.time()
+    for i in range(args.episodes):
+        record, frames = run_episode(policy, pre, post, env, args.seed + i, args.skill_order, not args.no_video)
+        if args.skill_order and args.env == "kitchen":
+            record["followed_commanded_subtasks"] = followed_order(record, order_positions)
+        records.append(record)
+        tmp = args.out / f".episode_{i}_skills.json.tmp"
+        tmp.write_text(json.dumps(record, indent=2))
+        tmp.replace(args.out / f"episode_{i}_skills.json")
+        if frames:
+            from lerobot.utils.io_utils import write_video
+
+            write_video(str(args.out / f"episode_{i}.mp4"), frames, fps=env.metadata.get("render_fps", 25))
+        print(f"[casil-rollout] episode {i + 1}/{args.episodes} seed {record['seed']}: success {record['success']}, "
+              f"subtasks {record['subtasks_completed']}, skills {[s['position'] for s in record['switches']]} "
+              f"({time.time() - t0:.0f} s)", flush=True)
+    env.close()
+    summary = {
+        "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
+        "skill_order": args.skill_order, "skill_order_positions": order_positions,
+        "success_rate": float(np.mean([r["success"] for r in records])),
+        "mean_subtasks_completed": float(np.mean([r["subtasks_completed"] for r in records])),
+    }
+    if "followed_commanded_subtasks" in records[0]:
+        summary["mean_followed_commanded_subtasks"] = float(np.mean([r["followed_commanded_subtasks"] for r in records]))
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    md = ["| env | commanded order | episodes | success | mean subtasks | mean subtasks done in the commanded order |",
+          "|---|---|---|---|---|---|",
+          f"| {args.env} | {order_positions or 'generator'} | {len(records)} | {100 * summary['success_rate']:.1f} % "
+          f"| {summary['mean_subtasks_completed']:.2f} | {summary.get('mean_followed_commanded_subtasks', '-')} |"]
+    (args.out / "summary.md").write_text("\n".join(md) + "\n")
+    print(f"[casil-rollout] wrote {args.out} (summary.json, summary.md, per-episode JSON"
+          f"{'' if args.no_video else ' and videos'})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,83 @@
+"""casil-rollout: videos with the active skill, per-episode skill-switch JSON, steering by command line."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import make_casil, train_steps
+
+from lerobot_casil.rollouts import main as casil_rollout
+from lerobot_casil.rollouts import overlay
+
+
+@pytest.fixture(scope="module")
+def checkpoint(fetch_dataset, tmp_path_factory):
+    """A briefly trained CasIL saved as lerobot-train saves it: weights, config and pre/post-processors."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy, meta = make_casil(fetch_dataset)
+    train_steps(policy, meta, fetch_dataset, steps=150)
+    path = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
+    policy.save_pretrained(path)
+    for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
+        processor.save_pretrained(path)
+    return path, policy.config.task_priors[policy.tasks[0]]
+
+
+def test_overlay_draws_the_caption_and_one_timeline_colour_per_skill():
+    frame = np.zeros((64, 64, 3), np.uint8)
+    out = overlay(frame, "Carry the block.", [0] * 10 + [1] * 10, total_steps=20, num_skills=4)
+    assert out.shape[0] > 64 and out.shape[1] == 64
+    bar = out[-2]  # a row of the timeline bar
+    assert tuple(bar[5]) != tuple(bar[60]) and bar[5].any() and bar[60].any()  # two skills, two colours
+    assert out[:10].any()  # the caption was drawn
+
+
+def test_rollout_writes_videos_and_skill_switches(checkpoint, tmp_path):
+    path, priors = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "2", "--out", str(tmp_path),
+                   "--video-size", "64"])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["episodes"] == 2 and 0.0 <= summary["success_rate"] <= 1.0
+    for i in range(2):
+        record = json.loads((tmp_path / f"episode_{i}_skills.json").read_text())
+        texts = [s["text"] for s in record["switches"]]
+        assert record["switches"][0]["step"] == 0 and texts[0] == priors[0]
+        assert all(t in priors for t in texts) and len(texts) >= 2
+        import av
+
+        with av.open(str(tmp_path / f"episode_{i}.mp4")) as video:
+            assert sum(1 for _ in video.decode(video=0)) == record["steps"]
+
+
+def test_rollout_follows_a_commanded_order_and_rejects_unknown_skills(checkpoint, tmp_path):
+    path, priors = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "1", "--out", str(tmp_path),
+                   "--no-video", "--skill-order", "2", priors[0]])
+    record = json.loads((tmp_path / "episode_0_skills.json").read_text())
+    assert [s["text"] for s in record["switches"]][:2] == [priors[2], priors[0]]
+    assert not list(tmp_path.glob("*.mp4"))
+    with pytest.raises(ValueError, match="Unknown skill 'Dance.'.*Known skills"):
+        casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"),
+                       "--skill-order", "Dance."])
+    with pytest.raises(SystemExit, match="has no config.json"):
+        casil_rollout(["--policy.path", str(tmp_path), "--env", "fetch", "--out", str(tmp_path / "y")])
+
+
+def test_skill_report_scores_the_generator_on_held_out_demos(checkpoint, tmp_path):
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parents[1] / "examples"))
+    from skill_report import main as skill_report
+
+    path, priors = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "2", "--out", str(tmp_path / "r"),
+                   "--no-video"])
+    skill_report(["--policy.path", str(path), "--env", "fetch", "--held-out", "3", "--rollouts", str(tmp_path / "r"),
+                  "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")])
+    result = json.loads((tmp_path / "out" / "skills.json").read_text())
+    matrix = np.array(result["confusion"])
+    assert matrix.shape == (len(priors), len(priors)) and matrix.sum() > 50
+    assert result["frame_accuracy"] > 1.5 / len(priors)  # a 150-step generator already beats chance (1/K)
+    assert result["rollouts"] == 2
+    assert (tmp_path / "out" / "confusion.png").stat().st_size > 0 and (tmp_path / "out" / "timelines.png").exists()
