@@ -7,8 +7,9 @@ demos it never saw, and do its rollouts run the skills in the human order with d
 
 1. Held-out demos: `--held-out` new expert demos (collection seed `--held-out-seed`, not the training seed 0)
    are aligned with the checkpoint's priors by its own aligner; for every frame the generator predicts the
-   skill (option chain teacher-forced, as in training) -> `confusion.png` / `confusion.json` (rows: aligned
-   skill, columns: predicted), per-frame accuracy.
+   skill from the goal and the observations of the skill so far with the option chain hidden (with the chain
+   known, as at run time, the next skill is nearly given; that accuracy is reported too) -> `confusion.png`
+   (rows: aligned skill, columns: predicted), per-frame accuracy.
 2. `timelines.png`: the held-out demos' aligned skills (top) and the rollouts' skills (bottom, from
    casil-rollout's `episode_*_skills.json`), one colour per skill of the prior, on a common step axis.
 3. `skills.md` / `skills.json`: accuracy, per-skill recall, mean duration of each skill in demos vs rollouts,
@@ -39,8 +40,8 @@ def held_out_dataset(env: str, n: int, seed: int, work: Path) -> Path:
     return root
 
 
-def confusion_on(policy, pre, root: Path) -> tuple[np.ndarray, dict]:
-    """Confusion matrix (aligned position x predicted position) of the generator on the dataset at `root`."""
+def confusion_on(policy, pre, root: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Confusion matrices (aligned x predicted position; chain hidden, chain known) on the dataset at `root`."""
     import torch
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
@@ -52,14 +53,16 @@ def confusion_on(policy, pre, root: Path) -> tuple[np.ndarray, dict]:
     ds = LeRobotDataset("local/heldout", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
     loader = torch.utils.data.DataLoader(ds, batch_size=64, shuffle=False, num_workers=0)
     k = len(prior)
-    matrix = np.zeros((k, k), dtype=int)
+    hidden, known = np.zeros((k, k), dtype=int), np.zeros((k, k), dtype=int)
     policy.eval()
     for batch in loader:
-        aligned, predicted = policy.cognition_predictions(pre(batch))
-        np.add.at(matrix, (position[aligned].numpy(), position[predicted].clamp(min=0).numpy()), 1)
+        batch = pre(batch)
+        for matrix, hide in ((hidden, True), (known, False)):
+            aligned, predicted = policy.cognition_predictions(batch, hide_chain=hide)
+            np.add.at(matrix, (position[aligned].numpy(), position[predicted].clamp(min=0).numpy()), 1)
     segments = {int(ep): (list(starts), int(policy.alignment.lengths[ep]))
                 for ep, starts in policy.alignment.starts.items()}
-    return matrix, segments
+    return hidden, known, segments
 
 
 def rollout_segments(folder: Path) -> list[tuple[list[int], list[int], int]]:
@@ -67,7 +70,7 @@ def rollout_segments(folder: Path) -> list[tuple[list[int], list[int], int]]:
     out = []
     for path in sorted(folder.glob("episode_*_skills.json"), key=lambda p: int(p.stem.split("_")[1])):
         r = json.loads(path.read_text())
-        out.append(([s["step"] for s in r["switches"]], [s["position"] for s in r["switches"]], r["steps"]))
+        out.append(([s["step"] for s in r["switches"]], [s["skill_index"] for s in r["switches"]], r["steps"]))
     return out
 
 
@@ -94,12 +97,12 @@ def plot(matrix, prior, demo_segments, rollouts, out: Path) -> None:
         for j in range(k):
             ax.text(j, i, f"{100 * norm[i, j]:.0f}%", ha="center", va="center", fontsize=8,
                     color="white" if norm[i, j] > 0.5 else "black")
-    labels = [f"{i + 1}. {s[:24]}" for i, s in enumerate(prior)]
+    labels = [f"{i + 1}. {s[:32]}" for i, s in enumerate(prior)]
     ax.set_xticks(range(k), labels, rotation=30, ha="right", fontsize=7)
     ax.set_yticks(range(k), labels, fontsize=7)
     ax.set_xlabel("predicted by the cognition generator")
     ax.set_ylabel("aligned skill")
-    ax.set_title("Cognition on held-out demos (row-normalised)", fontsize=9)
+    ax.set_title("Cognition on held-out demos, option chain hidden (row-normalised)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "confusion.png", dpi=120)
     plt.close(fig)
@@ -141,7 +144,7 @@ def main(argv=None):
     policy, pre, _ = load_policy(args.policy_path)
     prior = policy.config.task_priors[policy.tasks[0]]
     k = len(prior)
-    matrix, demo_segs = confusion_on(policy, pre, held_out_dataset(args.env, args.held_out, args.held_out_seed,
+    matrix, known, demo_segs = confusion_on(policy, pre, held_out_dataset(args.env, args.held_out, args.held_out_seed,
                                                                    args.work))
     rollouts = rollout_segments(args.rollouts) if args.rollouts else []
     demo_dur = [[] for _ in range(k)]
@@ -155,11 +158,13 @@ def main(argv=None):
             roll_dur[pos] += d
         in_order += int(positions == list(range(len(positions))))
     accuracy = float(np.trace(matrix) / max(matrix.sum(), 1))
+    accuracy_known = float(np.trace(known) / max(known.sum(), 1))
     recall = (np.diag(matrix) / np.maximum(matrix.sum(1), 1)).tolist()
     result = {
         "policy": str(args.policy_path), "env": args.env, "held_out_demos": args.held_out,
         "held_out_seed": args.held_out_seed, "aligner": policy.config.aligner, "skills": prior,
         "confusion": matrix.tolist(), "frame_accuracy": accuracy, "recall": recall,
+        "confusion_chain_known": known.tolist(), "frame_accuracy_chain_known": accuracy_known,
         "demo_mean_duration": [float(np.mean(d)) if d else None for d in demo_dur],
         "rollout_mean_duration": [float(np.mean(d)) if d else None for d in roll_dur],
         "rollouts": len(rollouts), "rollouts_in_prior_order": in_order,
@@ -171,8 +176,10 @@ def main(argv=None):
         f"# Skills of `{args.policy_path}` on {args.env}", "",
         f"Made by `examples/skill_report.py` on {args.held_out} held-out demos (collection seed "
         f"{args.held_out_seed}, aligned by `{policy.config.aligner}`) and {len(rollouts)} casil-rollout episodes.",
-        "", f"Cognition generator per-frame accuracy on the held-out demos: {100 * accuracy:.1f} % (chance "
-        f"{100 / k:.0f} %). Rollouts whose skills follow the prior order: {in_order} / {len(rollouts)}.", "",
+        "", f"Cognition generator per-frame accuracy on the held-out demos, option chain hidden: "
+        f"{100 * accuracy:.1f} % (chance {100 / k:.0f} %); with the chain known: {100 * accuracy_known:.1f} %. "
+        f"Rollouts whose skills follow the prior order: {in_order} / {len(rollouts)}. Recall below: chain hidden.",
+        "",
         "| skill | recall | mean duration, demos (aligned) | mean duration, rollouts |", "|---|---|---|---|",
     ]
     for i, s in enumerate(prior):

@@ -24,10 +24,12 @@ from huggingface_hub import ModelCard, ModelCardData
 
 logger = logging.getLogger(__name__)
 ALIGNMENT_SUMMARY_FILENAME = "alignment_summary.json"  # written next to model.safetensors at training time
+LEROBOT_FIRST_SECTION = "## Model Details"  # LeRobot 0.6's template; if it changes, our sections go last
+LEROBOT_NO_EVAL_LINE = "_No evaluation results have been provided for this policy yet._"
 
 
 def priors_section(task_priors: dict[str, list[str]]) -> list[str]:
-    lines = ["## Tasks and cognition priors", "",
+    lines = ["### Tasks and cognition priors", "",
              "Each task's skills, in the order the policy runs them (one option each):", ""]
     for task, skills in task_priors.items():
         lines += [f"**{task}**", ""] + [f"{k + 1}. {s}" for k, s in enumerate(skills)] + [""]
@@ -35,7 +37,7 @@ def priors_section(task_priors: dict[str, list[str]]) -> list[str]:
 
 
 def alignment_section(summary: dict | None) -> list[str]:
-    lines = ["## Skill alignment of the training demos", ""]
+    lines = ["### Skill alignment of the training demos", ""]
     if not summary:
         return lines + ["No alignment summary was saved with this checkpoint.", ""]
     lines += [f"Aligner: `{summary.get('aligner', '?')}` (how the unlabeled demos were split into the skills).", ""]
@@ -56,7 +58,7 @@ def alignment_section(summary: dict | None) -> list[str]:
 
 
 def evaluation_section(eval_infos: dict[str, dict] | None, repo_id: str | None) -> list[str]:
-    lines = ["## Evaluation", ""]
+    lines = ["### Evaluation (lerobot-eval)", ""]
     if not eval_infos:
         target = repo_id or "<this checkpoint>"
         return lines + [
@@ -82,7 +84,7 @@ def usage_section(config, repo_id: str | None, cfg=None) -> list[str]:
         train = (f"lerobot-train --policy.type=casil --dataset.repo_id={cfg.dataset.repo_id} "
                  f"--steps={cfg.steps} --batch_size={cfg.batch_size} --seed={cfg.seed} "
                  f"--policy.aligner={config.aligner} --policy.history_length={config.history_length}")
-    lines = ["## Reproduce and use", ""]
+    lines = ["### Reproduce and use", ""]
     if train:
         lines += ["Trained with (LeRobot + `pip install lerobot_policy_casil`):", "", "```bash", train, "```", ""]
     lines += [
@@ -106,7 +108,7 @@ def usage_section(config, repo_id: str | None, cfg=None) -> list[str]:
 
 def casil_sections(config, alignment_summary: dict | None, eval_infos: dict | None = None, cfg=None) -> str:
     repo_id = getattr(config, "repo_id", None)
-    lines = ["# CasIL: skills from human cognition priors", "",
+    lines = ["## CasIL: skills from human cognition priors", "",
              "A two-level policy (Chen et al., AAAI 2024): a cognition generator picks the next skill from the "
              "task's ordered, human-written skill list; a skill-conditioned causal transformer acts until the "
              "skill ends.", ""]
@@ -147,8 +149,13 @@ def build_model_card(policy_config, dataset_repo_id: str, license: str | None, t
     context["policy_repo_id"] = getattr(policy_config, "repo_id", None)
     context["base_model"] = None
     template = files("lerobot.templates").joinpath("lerobot_modelcard_template.md").read_text(encoding="utf-8")
-    base = ModelCard.from_template(card_data, template_str=template, **context)
-    card = ModelCard(base.content.rstrip() + "\n\n" + casil_sections(policy_config, alignment_summary, eval_infos, cfg))
+    base = ModelCard.from_template(card_data, template_str=template, **context).content
+    ours = casil_sections(policy_config, alignment_summary, eval_infos, cfg)
+    if eval_infos:  # LeRobot's generic "no results" line would contradict our table
+        base = base.replace(LEROBOT_NO_EVAL_LINE, "_See the lerobot-eval table in the CasIL section above._")
+    # CasIL's sections go first, after LeRobot's one-paragraph summary: the skills are what this card is about.
+    head, sep, tail = base.partition(LEROBOT_FIRST_SECTION)
+    card = ModelCard(head.rstrip() + "\n\n" + ours + "\n\n" + sep + tail if sep else base.rstrip() + "\n\n" + ours)
     validate_if_online(card)
     return card
 
@@ -180,10 +187,15 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(f"casil-card: no eval_info file at {path}")
         eval_infos[path.parent.name or path.stem] = json.loads(path.read_text())
     cfg = None
-    train_cfg = args.checkpoint / "train_config.json"
     repo = args.dataset_repo_id
-    if train_cfg.is_file() and repo is None:
-        repo = json.loads(train_cfg.read_text()).get("dataset", {}).get("repo_id")
+    if (args.checkpoint / "train_config.json").is_file():  # lerobot-train checkpoints carry their train config
+        from lerobot.configs.train import TrainPipelineConfig
+
+        try:
+            cfg = TrainPipelineConfig.from_pretrained(args.checkpoint)
+            repo = repo or cfg.dataset.repo_id
+        except Exception as e:  # noqa: BLE001  (an unreadable train config only loses the "trained with" line)
+            print(f"casil-card: could not read {args.checkpoint / 'train_config.json'} ({e}); card without it")
     card = build_model_card(config, repo or "unknown", config.license, config.tags, cfg, None, summary, eval_infos)
     out = args.checkpoint / "README.md"
     tmp = out.with_suffix(".md.tmp")

@@ -6,8 +6,8 @@
 
 For every episode it writes `episode_<i>.mp4` (unless `--no-video`): each frame carries the active skill's text
 and a timeline bar of the skills so far (one colour per skill of the prior), and `episode_<i>_skills.json`:
-the skill switches (step, position in the prior, text), success, subtasks completed and, for kitchen, the
-order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
+the skill switches (step, `skill_index` in the prior, `chain_position` = how many skills ran before it, text),
+success, subtasks completed and, for kitchen, the order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
 mean subtasks completed and, with `--skill-order`, how often the completed subtasks followed the commanded
 order. Evaluation seeds start at `--seed` (1000, as lerobot-eval). The policy's pre/post-processors come from
 the checkpoint folder (lerobot-train saves them there).
@@ -40,7 +40,11 @@ def overlay(frame: np.ndarray, text: str, positions: list[int], total_steps: int
     canvas = Image.new("RGB", (w, h + caption_h + bar_h), (0, 0, 0))
     canvas.paste(Image.fromarray(frame), (0, caption_h))
     draw = ImageDraw.Draw(canvas)
-    font = ImageFont.load_default(size=max(9, caption_h - 4))
+    size = max(8, caption_h - 4)
+    font = ImageFont.load_default(size=size)
+    while size > 8 and draw.textlength(text, font=font) > w - 6:  # shrink long skill texts to fit the width
+        size -= 1
+        font = ImageFont.load_default(size=size)
     colour = PALETTE[positions[-1] % len(PALETTE)] if positions else (255, 255, 255)
     draw.text((3, 1), text, fill=colour, font=font)
     y0 = h + caption_h
@@ -80,19 +84,20 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [task]})
         action = post(policy.select_action(batch))
         skill = policy.current_skills()[0]
+        prior = policy.config.task_priors[policy.tasks[int(policy._state.task[0])]]
+        index = prior.index(skill["text"])  # which skill of the prior (not how many skills ran before it)
         if (skill["position"], skill["option"]) != last:
-            switches.append({"step": step, "position": skill["position"], "skill": skill["option"],
+            switches.append({"step": step, "skill_index": index, "chain_position": skill["position"],
                              "text": skill["text"]})
             last = (skill["position"], skill["option"])
-        prior = policy.config.task_priors[policy.tasks[int(policy._state.task[0])]]
-        positions.append(prior.index(skill["text"]) if skill["text"] in prior else skill["position"])
+        positions.append(index)
         if video:
             frames.append(overlay(env.render(), skill["text"], positions, env._max_episode_steps, num_skills))
         obs, reward, terminated, truncated, info = env.step(action.numpy()[0])
         total_reward += float(reward)
         step += 1
     record = {"seed": seed, "steps": step, "success": bool(info.get("is_success", False)),
-              "subtasks_completed": int(info.get("subtasks_completed", 0)), "sum_reward": total_reward,
+              "subtasks_completed": info.get("subtasks_completed"), "sum_reward": total_reward,
               "skill_order": skill_order, "switches": switches}
     if hasattr(env, "completed"):
         record["completed_subtasks"] = list(env.completed)
@@ -160,22 +165,23 @@ def main(argv: list[str] | None = None) -> None:
 
             write_video(str(args.out / f"episode_{i}.mp4"), frames, fps=env.metadata.get("render_fps", 25))
         print(f"[casil-rollout] episode {i + 1}/{args.episodes} seed {record['seed']}: success {record['success']}, "
-              f"subtasks {record['subtasks_completed']}, skills {[s['position'] for s in record['switches']]} "
+              f"subtasks {record['subtasks_completed'] if record['subtasks_completed'] is not None else '-'}, skills {[s['skill_index'] for s in record['switches']]} "
               f"({time.time() - t0:.0f} s)", flush=True)
     env.close()
     summary = {
         "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "success_rate": float(np.mean([r["success"] for r in records])),
-        "mean_subtasks_completed": float(np.mean([r["subtasks_completed"] for r in records])),
     }
+    if records[0]["subtasks_completed"] is not None:  # kitchen and maze count subtasks; fetch does not
+        summary["mean_subtasks_completed"] = float(np.mean([r["subtasks_completed"] for r in records]))
     if "followed_commanded_subtasks" in records[0]:
         summary["mean_followed_commanded_subtasks"] = float(np.mean([r["followed_commanded_subtasks"] for r in records]))
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
     md = ["| env | commanded order | episodes | success | mean subtasks | mean subtasks done in the commanded order |",
           "|---|---|---|---|---|---|",
           f"| {args.env} | {order_positions or 'generator'} | {len(records)} | {100 * summary['success_rate']:.1f} % "
-          f"| {summary['mean_subtasks_completed']:.2f} | {summary.get('mean_followed_commanded_subtasks', '-')} |"]
+          f"| {summary.get('mean_subtasks_completed', '-')} | {summary.get('mean_followed_commanded_subtasks', '-')} |"]
     (args.out / "summary.md").write_text("\n".join(md) + "\n")
     print(f"[casil-rollout] wrote {args.out} (summary.json, summary.md, per-episode JSON"
           f"{'' if args.no_video else ' and videos'})")

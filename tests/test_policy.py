@@ -215,3 +215,21 @@ def test_skill_order_config_is_applied_at_every_episode(trained):
             assert list(dict.fromkeys(skills))[:2] == [priors[3], priors[1]]
     finally:
         policy.config.skill_order = []
+
+
+def test_run_time_tables_are_cached_until_the_weights_change(trained):
+    policy, _, _ = trained
+    original = {k: v.clone() for k, v in policy.state_dict().items()}
+    emb, queries = policy._run_time_tables()
+    assert policy._run_time_tables()[0] is emb  # cached
+    changed = dict(original, **{"option_id_emb.weight": original["option_id_emb.weight"] + 1.0})
+    try:
+        policy.load_state_dict(changed)
+        new_emb, new_queries = policy._run_time_tables()
+        assert not torch.equal(new_emb, emb) and not torch.equal(new_queries, queries)
+        with torch.no_grad():
+            torch.testing.assert_close(new_emb, policy.option_embeddings())
+    finally:
+        policy.load_state_dict(original)
+    with torch.no_grad():
+        torch.testing.assert_close(policy._run_time_tables()[0], emb)

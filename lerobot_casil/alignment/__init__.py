@@ -104,7 +104,13 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
     timestamp = table["timestamp"].to_numpy()
     parts = []
     for c in cols:
-        arr = np.asarray(table[c].to_pylist(), dtype=np.float64)
+        try:
+            arr = np.asarray(table[c].to_pylist(), dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise AlignmentError(
+                f"Column {c!r} of the dataset at {root} is not numeric (type {table[c].type}): {e}. "
+                "States and actions must be numbers (float arrays of a fixed size)."
+            ) from e
         parts.append(arr.reshape(len(arr), -1))
     # Actions last: aligners that model actions given observations split the columns at `action_dim`.
     frames = np.concatenate(parts, axis=1)

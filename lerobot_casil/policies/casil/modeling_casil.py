@@ -85,16 +85,15 @@ class CognitionGenerator(nn.Module):
         subgoal_valid: Tensor,  # (B, K) bool: which chain slots are real skills of the task
         option_emb: Tensor,  # (V, d) every option's embedding
         option_allowed: Tensor,  # (B, V) bool: options of the sample's task
+        queries: Tensor | None = None,  # (B, K+1, d) chain_queries(chain), when already computed
     ) -> tuple[Tensor, Tensor]:
         b, d = obs_tokens.shape[0], obs_tokens.shape[-1]
         g = self.goal_proj(goal_text)
         gamma, beta = self.film(g).chunk(2, dim=-1)
         fused = obs_tokens * (1 + gamma[:, None]) + beta[:, None] + self.obs_pos(obs_steps)
-        # LSTM over [start, o_1, ..., o_K]; its output at position chain_len summarises o_1..o_{chain_len}.
-        # The LSTM is causal, so options after chain_len do not leak into that output.
-        lstm_out, _ = self.chain_lstm(torch.cat([self.chain_start.expand(b, 1, d), chain], dim=1))
-        summary = lstm_out.gather(1, chain_len.view(b, 1, 1).expand(b, 1, lstm_out.shape[-1]))
-        query = self.chain_out(summary)  # (B, 1, d)
+        if queries is None:
+            queries = self.chain_queries(chain)
+        query = queries.gather(1, chain_len.view(b, 1, 1).expand(b, 1, d))  # (B, 1, d)
         memory = torch.cat([self.goal_token(g)[:, None], fused, chain], dim=1)
         memory_pad = torch.cat([torch.zeros_like(obs_valid[:, :1]), ~obs_valid, ~subgoal_valid], dim=1)
         h = self.norm(self.decoder(query, memory, memory_key_padding_mask=memory_pad)[:, 0])
@@ -102,6 +101,16 @@ class CognitionGenerator(nn.Module):
         logits = logits.masked_fill(~option_allowed, NEG_INF)
         log_duration = self.duration_head(h).squeeze(-1)  # log(1 + H)
         return logits, log_duration
+
+    def chain_queries(self, chain: Tensor) -> Tensor:
+        """(B, K, d) option chain -> (B, K+1, d): row n is the query after the first n options have run.
+
+        An LSTM over [start, o_1, ..., o_K]; being causal, its output at n summarises o_1..o_n only, so the
+        options after n do not leak in. It depends on the task's chain alone, so run time computes it once.
+        """
+        b, d = chain.shape[0], chain.shape[-1]
+        lstm_out, _ = self.chain_lstm(torch.cat([self.chain_start.expand(b, 1, d), chain], dim=1))
+        return self.chain_out(lstm_out)
 
 
 class SkillPolicy(nn.Module):
@@ -161,8 +170,9 @@ class _RolloutState:
     history: Tensor  # (B, W, d) encoded observations of the active skill (right-aligned)
     history_len: Tensor  # (B,) valid entries at the right end of `history`
     task: Tensor  # (B,) task id
-    option_emb: Tensor  # (V, d) option embeddings, computed once per episode (weights are frozen at run time)
+    option_emb: Tensor  # (V, d) option embeddings (recomputed only when the weights change)
     commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
+    queries: Tensor  # (B, K+1, d) the generator's chain queries for each env's task
     first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
 
@@ -172,6 +182,9 @@ class CasILPolicy(PreTrainedPolicy):
     name = "casil"
 
     def __init__(self, config: CasILConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        if not isinstance(config, CasILConfig):  # e.g. CasILPolicy.from_pretrained(<a bc or act checkpoint>)
+            raise TypeError(f"CasILPolicy needs a casil config, got a {getattr(config, 'type', type(config).__name__)!r} "
+                            "one: load that checkpoint with its own policy class (get_policy_class(config.type)).")
         super().__init__(config)
         config.validate_features()
         self.config = config
@@ -210,7 +223,9 @@ class CasILPolicy(PreTrainedPolicy):
         if dataset_meta is None:
             raise ValueError(
                 "A new CasIL policy needs its training dataset (for the task strings and cognition priors). "
-                "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained."
+                "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained (a "
+                "checkpoint's config.json holds its task_priors; if loading one gave this error, that file has "
+                "none and the checkpoint is incomplete)."
             )
         tasks = dataset_tasks(dataset_meta)
         path = self.config.priors_path or Path(dataset_meta.root) / DATASET_PRIORS_DIRNAME
@@ -316,7 +331,7 @@ class CasILPolicy(PreTrainedPolicy):
         """(V, d): text embedding of each skill (GLU-projected) plus a learned per-option vector."""
         return self.option_proj(self.option_text_emb) + self.option_id_emb.weight
 
-    def _cognition(self, task, tokens, valid, steps, chain_len, option_emb):
+    def _cognition(self, task, tokens, valid, steps, chain_len, option_emb, queries=None):
         chain = option_emb[self.task_option_ids[task]]  # (B, K, d)
         return self.generator(
             self.goal_text_emb[task],
@@ -328,7 +343,21 @@ class CasILPolicy(PreTrainedPolicy):
             self.task_option_valid[task],
             option_emb,
             self.task_option_allowed[task],
+            queries,
         )
+
+    def _run_time_tables(self) -> tuple[Tensor, Tensor]:
+        """(option embeddings (V, d), chain queries of every task (T, K+1, d)) for inference, recomputed only
+        when a parameter or buffer changed (each tensor's in-place version counter: optimizer steps and
+        load_state_dict bump it) or the policy moved to another device or dtype."""
+        key = (self.option_text_emb.device, self.option_text_emb.dtype,
+               *(t._version for t in (*self.parameters(), self.option_text_emb, self.goal_text_emb)))
+        cached = getattr(self, "_tables_cache", None)
+        if cached is None or cached[0] != key:
+            option_emb = self.option_embeddings()
+            queries = self.generator.chain_queries(option_emb[self.task_option_ids])
+            self._tables_cache = cached = (key, option_emb, queries)
+        return cached[1], cached[2]
 
     # ------------------------------------------------------------------ training
     def _cognition_pass(self, batch: dict[str, Tensor], chain_dropout: float = 0.0):
@@ -358,10 +387,11 @@ class CasILPolicy(PreTrainedPolicy):
         return _CognitionPass(option, task, start, end, frames, valid, steps, tokens, option_emb, logits, log_duration)
 
     @torch.no_grad()
-    def cognition_predictions(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """(aligned option, generator's predicted option) per frame of a batch of the aligned dataset, with the
-        option chain teacher-forced as in training: how well the generator recognises the skills."""
-        p = self._cognition_pass(batch)
+    def cognition_predictions(self, batch: dict[str, Tensor], hide_chain: bool = False) -> tuple[Tensor, Tensor]:
+        """(aligned option, generator's predicted option) per frame of a batch of the aligned dataset. The option
+        chain so far is teacher-forced as in training, or hidden (`hide_chain`: the skill must be recognised
+        from the goal and the observations alone, which the chain dropout of training teaches)."""
+        p = self._cognition_pass(batch, chain_dropout=1.0 if hide_chain else 0.0)
         return p.option, p.logits.argmax(-1)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
@@ -456,7 +486,7 @@ class CasILPolicy(PreTrainedPolicy):
 
     def _new_state(self, b: int, task: Tensor) -> _RolloutState:
         dev, w, d = task.device, self.config.history_length, self.config.dim_model
-        option_emb = self.option_embeddings()
+        option_emb, task_queries = self._run_time_tables()
         zeros = torch.zeros(b, dtype=torch.long, device=dev)
         return _RolloutState(
             option=zeros.clone(),
@@ -469,6 +499,7 @@ class CasILPolicy(PreTrainedPolicy):
             task=task,
             option_emb=option_emb,
             commanded=[[self.resolve_skill(int(t), x) for x in self.config.skill_order] for t in task.tolist()],
+            queries=task_queries[task],
             first=torch.zeros(b, d, device=dev),
             slot_age=torch.arange(w - 1, -1, -1, device=dev),
         )
@@ -498,7 +529,8 @@ class CasILPolicy(PreTrainedPolicy):
             idx = new.nonzero().squeeze(1)
             k_max = self.task_option_ids.shape[1]
             logits, log_duration = self._cognition(
-                st.task[idx], st.history[idx], valid[idx], steps[idx], st.chain[idx].clamp(max=k_max), option_emb
+                st.task[idx], st.history[idx], valid[idx], steps[idx], st.chain[idx].clamp(max=k_max), option_emb,
+                st.queries[idx],
             )
             chosen = logits.argmax(-1)
             for j, i in enumerate(idx.tolist()):

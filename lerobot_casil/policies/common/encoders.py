@@ -58,6 +58,8 @@ class ObservationEncoder(nn.Module):
         super().__init__()
         self.state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in (config.input_features or {})]
         self.image_keys = sorted(config.image_features)
+        # Per-step shapes this policy was trained on, to turn a mismatched env or dataset into a clear error.
+        self.expected_shapes = {k: tuple(config.input_features[k].shape) for k in self.state_keys + self.image_keys}
         low_dim = sum(config.input_features[k].shape[0] for k in self.state_keys)
         self.cameras = nn.ModuleDict(
             {k.replace(".", "_"): make_image_backbone(config.vision_backbone, config.image_embed_dim) for k in self.image_keys}
@@ -72,7 +74,21 @@ class ObservationEncoder(nn.Module):
             nn.Linear(config.dim_model, config.dim_model),
         )
 
+    def check_shapes(self, batch: dict[str, Tensor], leading: tuple[int, ...]) -> None:
+        """Raise a ValueError naming the feature when an input is missing or its per-step shape is not the one
+        the policy was trained on (e.g. a checkpoint evaluated on another env, images of another size)."""
+        for key, shape in self.expected_shapes.items():
+            if key not in batch:
+                raise ValueError(f"Missing input {key!r}: this policy was trained with {sorted(self.expected_shapes)}.")
+            got = tuple(batch[key].shape[len(leading):])
+            if got != shape:
+                raise ValueError(
+                    f"Input {key!r} has per-step shape {got}, but this policy was trained on {shape}. Evaluate it on "
+                    "the env (and image size) it was trained for, or train a new policy on this data."
+                )
+
     def forward(self, batch: dict[str, Tensor], leading: tuple[int, ...]) -> Tensor:
+        self.check_shapes(batch, leading)
         parts = [batch[k].reshape(*leading, -1) for k in self.state_keys]
         for k in self.image_keys:
             img = batch[k]
