@@ -58,7 +58,8 @@ class CasILConfig(CommonPolicyConfig):
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
             this order in every episode, replacing the cognition generator's choices; the low level still
             decides when each one ends. Empty (default): the generator decides. From the command line:
-            `lerobot-eval --policy.path=... --policy.skill_order='[2,0,1,3]'`. In Python:
+            `lerobot-eval --policy.path=... --policy.skill_order='[2,0,1,3]'` (texts in JSON quotes:
+            `'["Flip the light switch.", 0]'`). In Python:
             `policy.set_skill(...)` / `policy.set_skill_order([...])`.
 
         The shared fields (history_length, dim_model, n_heads, n_layers, dim_feedforward, image_embed_dim,
