@@ -19,10 +19,8 @@ def run(args, timeout=600):
     return out
 
 
-@pytest.fixture(scope="module")
-def train_run(fetch_dataset, tmp_path_factory):
-    out_dir = tmp_path_factory.mktemp("train") / "casil"
-    common = [
+def train_args(fetch_dataset):
+    return [
         f"--dataset.root={fetch_dataset}",
         "--dataset.repo_id=local/casil_fetch",
         "--batch_size=16",
@@ -32,10 +30,26 @@ def train_run(fetch_dataset, tmp_path_factory):
         "--wandb.enable=false",
         "--log_freq=10",
         "--save_freq=20",
+        "--policy.type=casil",
+        "--policy.text_encoder=hashing",
     ]
-    run([str(BIN / "lerobot-train"), "--policy.type=casil", "--policy.text_encoder=hashing",
-         f"--output_dir={out_dir}", "--steps=20", *common])
+
+
+@pytest.fixture(scope="module")
+def train_run(fetch_dataset, tmp_path_factory):
+    out_dir = tmp_path_factory.mktemp("train") / "casil"
+    run([str(BIN / "lerobot-train"), f"--output_dir={out_dir}", "--steps=20", *train_args(fetch_dataset)])
     return out_dir
+
+
+def test_two_runs_with_the_same_seed_give_identical_weights(train_run, fetch_dataset, tmp_path):
+    from safetensors.torch import load_file
+
+    run([str(BIN / "lerobot-train"), f"--output_dir={tmp_path / 'again'}", "--steps=20", *train_args(fetch_dataset)])
+    first = load_file(train_run / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
+    again = load_file(tmp_path / "again" / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
+    assert first.keys() == again.keys()
+    assert all((first[k] == again[k]).all() for k in first)  # bit-identical on CPU
 
 
 def test_train_writes_a_complete_checkpoint(train_run):
