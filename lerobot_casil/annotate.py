@@ -185,6 +185,32 @@ def boundary_statistics(alignment: Alignment, task_priors: dict, phases: dict | 
     return out
 
 
+def boundary_markdown(stats: dict) -> list[str]:
+    """Markdown lines for `boundary_statistics`: per task, the error against the true phases (when known) and
+    a table of each skill's mean start and duration. Used by casil-annotate's report and the model card."""
+    lines = []
+    for task, entry in stats.items():
+        lines += [f"**{task}** ({entry['episodes']} episodes, mean length {entry['mean_length']:.1f} frames)", ""]
+        if "frame_accuracy" in entry:
+            lines += [
+                f"Against the expert's true phases ({entry['scored_episodes']} episodes): per-frame skill accuracy "
+                f"{100 * entry['frame_accuracy']:.1f} %, mean boundary error {entry['boundary_error_frames']:.2f} "
+                f"frames ({entry['boundary_error_pct']:.2f} % of the episode).",
+                "",
+            ]
+        lines += [
+            "| skill | mean start (frame) | mean start (% of episode) | mean duration | duration std |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['skill']} | {r['mean_start']:.1f} | {r['mean_start_pct']:.1f} % | {r['mean_duration']:.1f} "
+            f"| {r['std_duration']:.1f} |"
+            for r in entry["skills"]
+        ]
+        lines.append("")
+    return lines
+
+
 def write_report(
     out_dir: Path,
     alignment: Alignment,
@@ -202,25 +228,7 @@ def write_report(
     stats = boundary_statistics(alignment, task_priors, phases)
     (out_dir / "boundaries.json").write_text(json.dumps({"aligner": alignment.aligner, "tasks": stats}, indent=2))
     lines = [f"Skill boundaries found by the `{alignment.aligner}` aligner (made by `casil-annotate`).", ""]
-    for task, entry in stats.items():
-        lines += [f"**{task}** ({entry['episodes']} episodes, mean length {entry['mean_length']:.1f} frames)", ""]
-        if "frame_accuracy" in entry:
-            lines += [
-                f"Against the expert's true phases: per-frame accuracy {100 * entry['frame_accuracy']:.1f} %, "
-                f"mean boundary error {entry['boundary_error_frames']:.2f} frames "
-                f"({entry['boundary_error_pct']:.2f} % of the episode).",
-                "",
-            ]
-        lines += [
-            "| skill | mean start (frame) | mean start (% of episode) | mean duration | duration std |",
-            "|---|---|---|---|---|",
-        ]
-        lines += [
-            f"| {r['skill']} | {r['mean_start']:.1f} | {r['mean_start_pct']:.1f} % | {r['mean_duration']:.1f} "
-            f"| {r['std_duration']:.1f} |"
-            for r in entry["skills"]
-        ]
-        lines.append("")
+    lines += boundary_markdown(stats)
     (out_dir / "boundaries.md").write_text("\n".join(lines))
 
     eps = sorted(alignment.starts)[:max_timeline_episodes]

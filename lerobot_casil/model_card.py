@@ -37,24 +37,13 @@ def priors_section(task_priors: dict[str, list[str]]) -> list[str]:
 
 
 def alignment_section(summary: dict | None) -> list[str]:
+    from lerobot_casil.annotate import boundary_markdown  # (annotate reads datasets; only needed here)
+
     lines = ["### Skill alignment of the training demos", ""]
     if not summary:
         return lines + ["No alignment summary was saved with this checkpoint.", ""]
     lines += [f"Aligner: `{summary.get('aligner', '?')}` (how the unlabeled demos were split into the skills).", ""]
-    for task, entry in summary.get("tasks", {}).items():
-        lines += [f"**{task}**: {entry['episodes']} episodes, mean length {entry['mean_length']:.1f} frames.", ""]
-        if "frame_accuracy" in entry:
-            lines += [
-                f"Against the expert's true phases ({entry['scored_episodes']} episodes): per-frame skill accuracy "
-                f"{100 * entry['frame_accuracy']:.1f} %, mean boundary error {entry['boundary_error_frames']:.1f} "
-                f"frames ({entry['boundary_error_pct']:.2f} % of the episode).",
-                "",
-            ]
-        lines += ["| skill | mean start (% of episode) | mean duration (frames) |", "|---|---|---|"]
-        lines += [f"| {r['skill']} | {r['mean_start_pct']:.1f} | {r['mean_duration']:.1f} +- {r['std_duration']:.1f} |"
-                  for r in entry["skills"]]
-        lines.append("")
-    return lines
+    return lines + boundary_markdown(summary.get("tasks", {}))
 
 
 def evaluation_section(eval_infos: dict[str, dict] | None, repo_id: str | None) -> list[str]:

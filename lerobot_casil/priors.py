@@ -47,6 +47,23 @@ def slugify(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
 
 
+def skill_index(skills: list[str], skill: int | str, task: str) -> int:
+    """0-based position of `skill` (its text, matched exactly or by slug, or an index, also as a digit string)
+    in the prior list `skills` of `task`. ValueError naming the task and listing its skills otherwise."""
+    if isinstance(skill, str) and skill.strip().isdigit():
+        skill = int(skill)
+    if isinstance(skill, int):
+        if not 0 <= skill < len(skills):
+            raise ValueError(f"Skill index {skill} is out of range: task {task!r} has {len(skills)} skills "
+                             f"(0-{len(skills) - 1}): {skills}")
+        return skill
+    for same in (lambda a: a == skill, lambda a: slugify(a) == slugify(skill)):
+        for k, text in enumerate(skills):
+            if same(text):
+                return k
+    raise ValueError(f"Unknown skill {skill!r} for task {task!r}. Known skills (text or 0-{len(skills) - 1}): {skills}")
+
+
 def normalize_skill(text: str) -> str:
     """Collapse whitespace so that trivially different spellings of one skill share an option."""
     return " ".join(text.split())

@@ -6,7 +6,7 @@ from lerobot_casil.alignment.aligners import ALIGNERS
 from lerobot_casil.alignment.vision_language import DEFAULT_CLIP_MODEL
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
-from lerobot_casil.priors import slugify
+from lerobot_casil.priors import skill_index
 from lerobot_casil.text import MINILM_ID
 
 
@@ -106,8 +106,8 @@ class CasILConfig(CommonPolicyConfig):
                 raise ValueError(f"task_priors[{task!r}] is empty: every task needs at least one skill.")
         self.skill_order = [str(x) for x in self.skill_order]
         for task, skills in self.task_priors.items():
-            known = {slugify(x) for x in skills}
             for x in self.skill_order:
-                if not (x.strip().isdigit() and int(x) < len(skills)) and slugify(x) not in known:
-                    raise ValueError(f"skill_order entry {x!r} is not a skill of task {task!r}. Known skills "
-                                     f"(text or 0-{len(skills) - 1}): {skills}")
+                try:
+                    skill_index(skills, x, task)
+                except ValueError as e:
+                    raise ValueError(f"skill_order entry {x!r}: {e}") from None

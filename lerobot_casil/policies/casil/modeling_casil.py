@@ -45,7 +45,7 @@ from lerobot_casil.priors import (
     PriorFileError,
     load_task_priors,
     option_vocabulary,
-    slugify,
+    skill_index,
 )
 from lerobot_casil.text import embed_texts
 
@@ -438,17 +438,7 @@ class CasILPolicy(PreTrainedPolicy):
     def resolve_skill(self, task: int, skill: int | str) -> int:
         """Option id of `skill` (its text, or its 0-based position in the task's prior list) for task id `task`."""
         priors = self.config.task_priors[self.tasks[task]]
-        if isinstance(skill, str) and skill.strip().isdigit():
-            skill = int(skill)
-        if isinstance(skill, int):
-            if not 0 <= skill < len(priors):
-                raise ValueError(f"Skill index {skill} is out of range: task {self.tasks[task]!r} has "
-                                 f"{len(priors)} skills (0-{len(priors) - 1}): {priors}")
-            return self.options.index(priors[skill])
-        matches = [p for p in priors if p == skill] or [p for p in priors if slugify(p) == slugify(skill)]
-        if not matches:
-            raise ValueError(f"Unknown skill {skill!r} for task {self.tasks[task]!r}. Known skills: {priors}")
-        return self.options.index(matches[0])
+        return self.options.index(priors[skill_index(priors, skill, self.tasks[task])])
 
     def set_skill(self, skill: int | str, env_index: int | None = None) -> None:
         """Switch to `skill` (its text or 0-based index in the task's priors) at the next step, instead of what
@@ -464,8 +454,6 @@ class CasILPolicy(PreTrainedPolicy):
         self._command(("order", list(skills), env_index))
 
     def _command(self, command: tuple) -> None:
-        if not hasattr(self, "_pending_commands"):
-            self._pending_commands = []
         self._pending_commands.append(command)
         if self._state is not None:
             self._apply_commands()
@@ -513,7 +501,7 @@ class CasILPolicy(PreTrainedPolicy):
         device = next(iter(obs.values())).device
         if self._state is None or self._state.history.shape[0] != b:
             self._state = self._new_state(b, self._task_ids(batch, b, device))
-        if getattr(self, "_pending_commands", None):
+        if self._pending_commands:
             self._apply_commands()
         st = self._state
 
