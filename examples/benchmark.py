@@ -16,7 +16,8 @@ Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name hold
 seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
 and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 
-Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), bc, hbc, act and diffusion (LeRobot's,
+Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
+phases: an upper bound that shows what alignment costs), bc, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults). Option-GAIL and the Humanoid tasks are not run (rows marked so).
 """
@@ -40,6 +41,11 @@ BIN = Path(sys.executable).parent
 METHODS = {
     # name: (label, lerobot-train arguments)
     "casil": ("CasIL", ["--config_path=configs/policy/casil.json"]),
+    # Upper bound, not a method a user can run on real demos: CasIL trained on the scripted expert's true phases
+    # (written into a copy of the dataset by `casil-annotate --from-expert-phases`) instead of the offline
+    # aligner's. It separates what the alignment costs from what the rest of CasIL does.
+    "casil_oracle": ("CasIL, oracle skill labels (upper bound)",
+                     ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
@@ -87,13 +93,29 @@ def dataset(env: str, demos: int, work: Path) -> Path:
     return root
 
 
+def oracle_dataset(env: str, demos: int, work: Path) -> Path:
+    """A copy of the (env, demos) dataset with the expert's true phases as subtask annotations."""
+    from lerobot_casil.annotate import annotate
+
+    root = work / "data" / f"{env}_{demos}_oracle"
+    if not (root / "meta" / "info.json").is_file():
+        base = dataset(env, demos, work)
+        shutil.rmtree(root, ignore_errors=True)
+        tmp = root.with_name(root.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(base, tmp)
+        annotate(tmp, from_expert_phases=True, report_dir=work / "reports" / root.name)
+        os.replace(tmp, root)  # only a fully annotated copy gets the final name
+    return root
+
+
 def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     # Everything that changes the result is in the name, so a rerun with other settings never reuses a cell.
     name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
     cell_path = args.work / "cells" / f"{name}.json"
     if cell_path.is_file():
         return json.loads(cell_path.read_text())
-    data = dataset(env, demos, args.work)
+    data = oracle_dataset(env, demos, args.work) if method == "casil_oracle" else dataset(env, demos, args.work)
     run_dir = args.work / "runs" / name
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.parent.mkdir(parents=True, exist_ok=True)

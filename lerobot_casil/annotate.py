@@ -1,6 +1,7 @@
 """`casil-annotate`: find the prior skills in a dataset's episodes and write them as LeRobot subtask annotations.
 
     casil-annotate --root DATASET [--priors FILE_OR_DIR] [--aligner controller_em] [--report-dir DIR]
+    casil-annotate --root DATASET --from-expert-phases    # a casil-collect dataset's true phases (oracle)
 
 It runs an aligner (`lerobot_casil.alignment`), then writes one `subtask` row per skill into the dataset's
 `language_persistent` column (the schema of LeRobot 0.6's `lerobot/datasets/language.py`: every frame of an
@@ -296,6 +297,32 @@ def write_report(
 
 
 # ---------------------------------------------------------------------------------------------- command
+def expert_phase_alignment(
+    root: Path, episodes: dict[int, dict], tasks: dict[int, str], task_priors: dict, phases: dict | None
+) -> Alignment:
+    """The expert's true phases as an Alignment (oracle labels); errors name what is missing or inconsistent."""
+    if phases is None:
+        raise ValueError(
+            f"{root / PHASES_FILENAME} does not exist: --from-expert-phases needs a dataset made by casil-collect "
+            "(real demonstrations have no true phases; run an aligner instead)."
+        )
+    starts, lengths, ep_tasks = {}, {}, {}
+    for ep, d in episodes.items():
+        task = tasks[d["task_index"]]
+        k = len(task_priors[task])
+        ep_phases = phases.get(str(ep))
+        if ep_phases is None or len(ep_phases) != len(d["frames"]):
+            raise ValueError(f"{root / PHASES_FILENAME} has no phase for every frame of episode {ep}.")
+        s = true_starts(ep_phases, k)
+        if s is None:
+            raise ValueError(
+                f"The expert phases of episode {ep} are not the {k} skills of task {task!r} in order "
+                f"(phases seen: {sorted(set(ep_phases))}); they cannot stand for its prior file."
+            )
+        starts[ep], lengths[ep], ep_tasks[ep] = [int(v) for v in s], len(d["frames"]), task
+    return Alignment(starts=starts, lengths=lengths, tasks=ep_tasks, aligner="expert_phases")
+
+
 def annotate(
     root: str | Path,
     priors: str | Path | None = None,
@@ -305,31 +332,40 @@ def annotate(
     text_encoder: str = MINILM_ID,
     report_dir: str | Path | None = None,
     repo_id: str = "local/annotate",
+    from_expert_phases: bool = False,
 ) -> dict:
-    """Align, write the subtask rows, write the report; returns the boundary statistics."""
+    """Align, write the subtask rows, write the report; returns the boundary statistics.
+
+    `from_expert_phases`: write the scripted expert's true phases (`expert_phases.json` of a `casil-collect`
+    dataset) instead of running an aligner: oracle labels, the upper bound a perfect aligner would give."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     root = Path(root)
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
     task_priors = load_task_priors(priors or root / DATASET_PRIORS_DIRNAME, list(tasks.values()))
-    alignment = align_dataset(
-        root,
-        meta.features,
-        tasks,
-        task_priors,
-        aligner=aligner,
-        use_cache=False,
-        alignment_model=alignment_model,
-        camera=camera,
-        text_encoder=text_encoder,
-        return_scores=True,
-    )
-    timestamps = {ep: d["timestamp"] for ep, d in load_episode_arrays(root, meta.features).items()}
-    replaced = write_subtask_annotations(root, subtask_rows(alignment, task_priors, timestamps))
-    shards = sum(p.suffix == ".parquet" for p in replaced)
+    episodes = load_episode_arrays(root, meta.features)
     phases_path = root / PHASES_FILENAME
     phases = json.loads(phases_path.read_text()) if phases_path.is_file() else None
+    if from_expert_phases:
+        aligner = "expert_phases"
+        alignment = expert_phase_alignment(root, episodes, tasks, task_priors, phases)
+    else:
+        alignment = align_dataset(
+            root,
+            meta.features,
+            tasks,
+            task_priors,
+            aligner=aligner,
+            use_cache=False,
+            alignment_model=alignment_model,
+            camera=camera,
+            text_encoder=text_encoder,
+            return_scores=True,
+        )
+    timestamps = {ep: d["timestamp"] for ep, d in episodes.items()}
+    replaced = write_subtask_annotations(root, subtask_rows(alignment, task_priors, timestamps))
+    shards = sum(p.suffix == ".parquet" for p in replaced)
     report_dir = Path(report_dir) if report_dir else Path("outputs/casil_annotate") / root.name
     stats = write_report(report_dir, alignment, task_priors, phases)
     print(
@@ -361,6 +397,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--camera", default=None, help="image feature of the clip aligner (default: first camera)")
     p.add_argument("--text-encoder", default=MINILM_ID, help=f"text model, or {HASHING_ENCODER!r}")
     p.add_argument("--report-dir", type=Path, default=None, help="default outputs/casil_annotate/<root name>")
+    p.add_argument(
+        "--from-expert-phases",
+        action="store_true",
+        help=f"write the scripted expert's true phases ({PHASES_FILENAME} of a casil-collect dataset) instead of "
+        "aligning: oracle labels for benchmarking what perfect alignment gives",
+    )
     args = p.parse_args(argv)
     try:
         annotate(
@@ -372,6 +414,7 @@ def main(argv: list[str] | None = None) -> None:
             args.text_encoder,
             args.report_dir,
             args.repo_id,
+            args.from_expert_phases,
         )
     except KeyboardInterrupt:
         sys.exit("casil-annotate: interrupted; the dataset was left as it was.")

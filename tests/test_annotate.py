@@ -204,3 +204,25 @@ def test_casil_trains_on_annotations(fetch_dataset, tmp_path):
     assert policy.alignment.starts == reference.alignment.starts
     history = train_steps(policy, meta, root, steps=3, batch_size=8)
     assert all(np.isfinite(h["loss"]) for h in history)
+
+
+def test_annotate_from_expert_phases_writes_the_true_phases(fetch_dataset, tmp_path):
+    from lerobot_casil.annotate import annotate, true_starts
+    from lerobot_casil.collect import PHASES_FILENAME
+    from lerobot_casil.envs.fetch import FETCH_PRIORS
+
+    root = tmp_path / "ds"
+    shutil.copytree(fetch_dataset, root)
+    phases = json.loads((root / PHASES_FILENAME).read_text())
+    (task_stats,) = annotate(root, from_expert_phases=True, text_encoder="hashing", report_dir=tmp_path / "r").values()
+    assert task_stats["frame_accuracy"] == 1.0 and task_stats["boundary_error_pct"] == 0.0
+    meta, tasks = _meta(root)
+    read = align_dataset(root, meta.features, tasks, {tasks[0]: FETCH_PRIORS}, aligner="annotations", use_cache=False)
+    assert read.starts == {int(ep): list(true_starts(p, 4)) for ep, p in phases.items()}
+
+    # Without the phase file (real demonstrations) it says so and writes nothing.
+    (root / PHASES_FILENAME).unlink()
+    before = _tree_digest(root)
+    with pytest.raises(ValueError, match="needs a dataset made by casil-collect"):
+        annotate(root, from_expert_phases=True, text_encoder="hashing", report_dir=tmp_path / "r2")
+    assert _tree_digest(root) == before
