@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -50,6 +51,57 @@ def test_two_runs_with_the_same_seed_give_identical_weights(train_run, fetch_dat
     again = load_file(tmp_path / "again" / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
     assert first.keys() == again.keys()
     assert all((first[k] == again[k]).all() for k in first)  # bit-identical on CPU
+
+
+def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
+    """A run stopped at step 5 and resumed reaches step 10 with exactly the weights of an uninterrupted run:
+    weights, optimizer, scheduler and data order all come back from the checkpoint.
+
+    Two deviations of LeRobot 0.6.1's loop (not of the policy) are kept out, and documented in the README:
+    dropout is off, because the loop restores the global RNG *before* the DataLoader iterator draws its base
+    seed from it, so a resumed run's random stream is one draw ahead (dropout masks differ; weights then differ
+    ~1e-3 after a few steps); and the stop is inside the first epoch, because in a later epoch accelerate's
+    DataLoaderShard.__iter__ calls set_epoch(0), overriding the epoch LeRobot restored, so the rest of that
+    epoch replays epoch 0's sample order."""
+    from safetensors.torch import load_file
+
+    whole = tmp_path / "whole"
+    deterministic = ["--policy.dropout=0", "--policy.chain_dropout=0", "--save_freq=5"]
+    run([str(BIN / "lerobot-train"), f"--output_dir={whole}", "--steps=10", *train_args(fetch_dataset), *deterministic])
+    # The interrupted run: the same folder as it was after step 5 (its last checkpoint 000005).
+    resumed = tmp_path / "resumed"
+    shutil.copytree(whole, resumed, symlinks=True)
+    shutil.rmtree(resumed / "checkpoints" / "000010")
+    (resumed / "checkpoints" / "last").unlink()
+    (resumed / "checkpoints" / "last").symlink_to("000005")
+    cfg = resumed / "checkpoints" / "000005" / "pretrained_model" / "train_config.json"
+    cfg.write_text(json.dumps({**json.loads(cfg.read_text()), "output_dir": str(resumed)}))
+    out = run([str(BIN / "lerobot-train"), f"--config_path={cfg}", "--resume=true"])
+    assert "Resuming data order at epoch 0, sample 80" in out.stdout + out.stderr
+    a = load_file(whole / "checkpoints" / "000010" / "pretrained_model" / "model.safetensors")
+    b = load_file(resumed / "checkpoints" / "000010" / "pretrained_model" / "model.safetensors")
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
+
+
+def test_two_process_training_through_accelerate(fetch_dataset, tmp_path):
+    """LeRobot's multi-process path (accelerate + DistributedDataParallel, here over gloo on the CPU) trains
+    CasIL: two ranks of batch 8, one checkpoint written by the main process, a falling loss."""
+    import re
+
+    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
+
+    out_dir = tmp_path / "ddp"
+    launch = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+              "--mixed_precision", "no", "--dynamo_backend", "no", str(BIN / "lerobot-train")]  # fmt: skip
+    args = [a for a in train_args(fetch_dataset) if not a.startswith(("--batch_size", "--log_freq"))]
+    out = run([*launch, f"--output_dir={out_dir}", "--steps=20", "--batch_size=8", "--log_freq=5", *args])
+    log = out.stdout + out.stderr
+    assert "Effective batch size: 8 x 2 = 16" in log
+    losses = [float(v) for v in re.findall(r"step:\S+ .*? loss:([0-9.]+)", log)]
+    assert len(losses) == 4 and losses[-1] < losses[0], losses
+    assert sorted(p.name for p in (out_dir / "checkpoints").iterdir()) == ["000020", "last"]
+    policy = CasILPolicy.from_pretrained(out_dir / "checkpoints" / "last" / "pretrained_model")
+    assert all(p.isfinite().all() for p in policy.parameters())
 
 
 def test_train_writes_a_complete_checkpoint(train_run):
