@@ -29,15 +29,12 @@ import json
 import os
 import platform
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from cli_runs import BIN, collected_dataset, logger, run_cli
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
 METHODS = {
     # name: (label, lerobot-train arguments)
     "casil": ("CasIL", ["--config_path=configs/policy/casil.json"]),
@@ -68,29 +65,16 @@ PRESETS = {
 }
 
 
-def log(msg: str) -> None:
-    print(f"[benchmark] {time.strftime('%H:%M:%S')} {msg}", flush=True)
+log = logger("benchmark")
 
 
 def run_quiet(cmd: list[str], log_path: Path) -> None:
     """Run a CLI with its (very long) output in `log_path`; on failure show the log's tail and stop."""
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    with log_path.open("w") as f:
-        proc = subprocess.run(cmd, cwd=REPO, env=env, stdout=f, stderr=subprocess.STDOUT)
-    if proc.returncode != 0:
-        tail = log_path.read_text(errors="replace")[-3000:]
-        raise SystemExit(f"[benchmark] failed ({proc.returncode}): {' '.join(cmd)}\n--- {log_path} ---\n{tail}")
+    run_cli(cmd, log_path, "benchmark")
 
 
 def dataset(env: str, demos: int, work: Path) -> Path:
-    from lerobot_casil.collect import collect
-
-    root = work / "data" / f"{env}_{demos}"
-    if not (root / "meta" / "info.json").is_file():
-        shutil.rmtree(root, ignore_errors=True)
-        log(f"collecting {demos} {env} demos into {root}")
-        collect(env, demos, root, f"local/casil_{env}_{demos}", seed=0, progress=False)
-    return root
+    return collected_dataset(env, demos, work, log)
 
 
 def oracle_dataset(env: str, demos: int, work: Path) -> Path:

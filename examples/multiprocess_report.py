@@ -23,56 +23,29 @@ import os
 import platform
 import re
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
+from cli_runs import BIN, LOCAL_TRAIN_ARGS, add_run_arguments, collected_dataset, evaluate, logger, run_cli
 
-
-def log(msg: str) -> None:
-    print(f"[multiprocess] {time.strftime('%H:%M:%S')} {msg}", flush=True)
-
-
-def run(cmd: list[str], log_path: Path) -> str:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    with log_path.open("w") as f:
-        proc = subprocess.run(cmd, cwd=REPO, env=env, stdout=f, stderr=subprocess.STDOUT)
-    text = log_path.read_text(errors="replace")
-    if proc.returncode != 0:
-        raise SystemExit(f"[multiprocess] failed ({proc.returncode}): {' '.join(cmd)}\n--- {log_path} ---\n{text[-3000:]}")
-    return text
+TAG = "multiprocess"
+log = logger(TAG)
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="fetch", choices=["fetch", "kitchen", "maze"])
-    p.add_argument("--demos", type=int, default=50)
-    p.add_argument("--steps", type=int, default=1500)
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--work", type=Path, default=Path("outputs/multiprocess"))
-    p.add_argument("--out", type=Path, default=Path("results/multiprocess"))
+    add_run_arguments(p, "multiprocess", steps=1500, eval_episodes=50)
     p.add_argument("--render", action="store_true", help="only re-draw <out>/multiprocess.md from its JSON")
     args = p.parse_args(argv)
     if args.render:
         render(json.loads((args.out / "multiprocess.json").read_text()), args.out)
         return
-    from lerobot_casil.collect import collect
-
     args.work.mkdir(parents=True, exist_ok=True)
-    data = args.work / "data" / f"{args.env}_{args.demos}"
-    if not (data / "meta" / "info.json").is_file():
-        shutil.rmtree(data, ignore_errors=True)
-        log(f"collecting {args.demos} {args.env} demos into {data}")
-        collect(args.env, args.demos, data, f"local/casil_{args.env}_{args.demos}", seed=0, progress=False)
+    data = collected_dataset(args.env, args.demos, args.work, log)
     common = [
         "--config_path=configs/policy/casil.json", f"--dataset.root={data}",
         f"--dataset.repo_id=local/casil_{args.env}_{args.demos}", f"--steps={args.steps}", f"--save_freq={args.steps}",
-        f"--seed={args.seed}", "--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0",
-        "--env_eval_freq=0", "--wandb.enable=false", f"--log_freq={max(1, args.steps // 10)}",
+        f"--seed={args.seed}", f"--log_freq={max(1, args.steps // 10)}", *LOCAL_TRAIN_ARGS,
     ]  # fmt: skip
     launchers = {
         "1 process, batch 32": ([str(BIN / "lerobot-train")], 32),
@@ -89,18 +62,15 @@ def main(argv=None):
         shutil.rmtree(run_dir, ignore_errors=True)
         log(f"{name}: training {args.steps} steps")
         t0 = time.perf_counter()
-        text = run([*launcher, *common, f"--batch_size={batch}", f"--output_dir={run_dir}"], args.work / f"{slug}.train.log")
+        text = run_cli(
+            [*launcher, *common, f"--batch_size={batch}", f"--output_dir={run_dir}"], args.work / f"{slug}.train.log", TAG
+        )
         train_s = time.perf_counter() - t0
         effective = re.search(r"Effective batch size: (\d+) x (\d+) = (\d+)", text)
         losses = [(m[0], float(m[1])) for m in re.findall(r"step:(\S+) .*? loss:([0-9.]+)", text)]
-        eval_dir = args.work / f"{slug}_eval"
-        shutil.rmtree(eval_dir, ignore_errors=True)
         log(f"{name}: evaluating {args.eval_episodes} episodes")
-        run([str(BIN / "lerobot-eval"), f"--policy.path={run_dir / 'checkpoints/last/pretrained_model'}",
-             f"--env.type=casil_{args.env}", f"--eval.n_episodes={args.eval_episodes}",
-             f"--eval.batch_size={min(10, args.eval_episodes)}", "--policy.device=cpu", f"--output_dir={eval_dir}",
-             f"--seed={args.seed}"], args.work / f"{slug}.eval.log")  # fmt: skip
-        overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
+        ckpt = run_dir / "checkpoints" / "last" / "pretrained_model"
+        overall = evaluate(ckpt, args.env, args.eval_episodes, args.seed, args.work / f"{slug}_eval", TAG)
         rows.append({
             "launch": name, "processes": int(effective[2]), "effective_batch": int(effective[3]),
             "train_s": train_s, "samples_per_s": args.steps * int(effective[3]) / train_s,

@@ -28,19 +28,15 @@ import platform
 import re
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from cli_runs import BIN, LOCAL_TRAIN_ARGS, REPO, add_run_arguments, cli_env, collected_dataset, fail, logger
 
-REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
+TAG = "soak"
+log = logger(TAG)
 PROGRESS = re.compile(rb"(\d+)/(\d+) \[")
-
-
-def log(msg: str) -> None:
-    print(f"[soak] {time.strftime('%H:%M:%S')} {msg}", flush=True)
 
 
 def memory_mb(pid: int) -> tuple[float, float, int]:
@@ -80,11 +76,10 @@ def last_step(log_path: Path) -> int | None:
 
 def run_sampled(cmd: list[str], log_path: Path, sample_s: float, track_steps: bool) -> list[dict]:
     """Run `cmd` (output to `log_path`), sampling its memory; stop with the log's tail if it fails."""
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     samples = []
     t0 = time.perf_counter()
     with log_path.open("wb") as f:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=f, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=f, stderr=subprocess.STDOUT)
         next_report = 60.0
         while proc.poll() is None:
             t = time.perf_counter() - t0
@@ -98,8 +93,7 @@ def run_sampled(cmd: list[str], log_path: Path, sample_s: float, track_steps: bo
                 next_report += 60.0
             time.sleep(sample_s)
     if proc.returncode != 0:
-        tail = log_path.read_text(errors="replace")[-3000:]
-        raise SystemExit(f"[soak] failed ({proc.returncode}): {' '.join(cmd)}\n--- {log_path} ---\n{tail}")
+        fail(TAG, proc.returncode, cmd, log_path)
     return samples
 
 
@@ -124,24 +118,12 @@ def growth(samples: list[dict], start: float, key: str, rss: str = "rss_mb") -> 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="fetch", choices=["fetch", "kitchen", "maze"])
-    p.add_argument("--demos", type=int, default=50)
-    p.add_argument("--steps", type=int, default=5000)
-    p.add_argument("--eval-episodes", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=1000)
+    add_run_arguments(p, "soak", steps=5000, eval_episodes=1000)
     p.add_argument("--sample-s", type=float, default=2.0)
-    p.add_argument("--work", type=Path, default=Path("outputs/soak"))
-    p.add_argument("--out", type=Path, default=Path("results/soak"))
     p.add_argument("--reuse-train", action="store_true", help="keep the previous run's training; evaluate again")
     args = p.parse_args(argv)
-    from lerobot_casil.collect import collect
-
     args.work.mkdir(parents=True, exist_ok=True)
-    data = args.work / "data" / f"{args.env}_{args.demos}"
-    if not (data / "meta" / "info.json").is_file():
-        shutil.rmtree(data, ignore_errors=True)
-        log(f"collecting {args.demos} {args.env} demos into {data}")
-        collect(args.env, args.demos, data, f"local/casil_{args.env}_{args.demos}", seed=0, progress=False)
+    data = collected_dataset(args.env, args.demos, args.work, log)
     run_dir = args.work / f"casil_{args.env}_{args.demos}_{args.steps}steps"
     previous = args.out / "soak.json"
     if args.reuse_train and previous.is_file() and (run_dir / "checkpoints" / "last").exists():
@@ -153,9 +135,8 @@ def main(argv=None):
         train_cmd = [
             str(BIN / "lerobot-train"), "--config_path=configs/policy/casil.json", f"--dataset.root={data}",
             f"--dataset.repo_id=local/casil_{args.env}_{args.demos}", f"--output_dir={run_dir}",
-            f"--steps={args.steps}", f"--save_freq={args.steps}", f"--seed={args.seed}", "--policy.device=cpu",
-            "--policy.push_to_hub=false", "--num_workers=0", "--env_eval_freq=0", "--wandb.enable=false",
-            "--log_freq=250",
+            f"--steps={args.steps}", f"--save_freq={args.steps}", f"--seed={args.seed}", "--log_freq=250",
+            *LOCAL_TRAIN_ARGS,
         ]  # fmt: skip
         log(f"training CasIL for {args.steps} steps on {data}")
         t0 = time.perf_counter()

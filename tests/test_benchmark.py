@@ -7,7 +7,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _benchmark_module():
+def _benchmark_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "examples"))  # its sibling helper module cli_runs
     spec = importlib.util.spec_from_file_location("benchmark", REPO / "examples" / "benchmark.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -15,7 +16,7 @@ def _benchmark_module():
 
 
 def test_tiny_grid_writes_tables_and_resumes(tmp_path, monkeypatch, capsys):
-    bench = _benchmark_module()
+    bench = _benchmark_module(monkeypatch)
     args = ["--methods", "bc", "--envs", "maze", "--demos", "2", "--seeds", "1", "--steps", "2",
             "--eval-episodes", "2", "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")]
     bench.main(args)
