@@ -68,11 +68,6 @@ PRESETS = {
 log = logger("benchmark")
 
 
-def run_quiet(cmd: list[str], log_path: Path) -> None:
-    """Run a CLI with its (very long) output in `log_path`; on failure show the log's tail and stop."""
-    run_cli(cmd, log_path, "benchmark")
-
-
 def dataset(env: str, demos: int, work: Path) -> Path:
     return collected_dataset(env, demos, work, log)
 
@@ -107,24 +102,26 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     logs.mkdir(parents=True, exist_ok=True)
     log(f"{name}: training {args.steps} steps")
     t0 = time.perf_counter()
-    run_quiet(
+    run_cli(
         [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
          f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
          f"--save_freq={args.steps}", f"--seed={seed}", "--policy.device=cpu", "--policy.push_to_hub=false",
          "--num_workers=0", "--env_eval_freq=0", "--wandb.enable=false"],
         logs / f"{name}.train.log",
+        "benchmark",
     )
     train_s = time.perf_counter() - t0
     log(f"{name}: evaluating {args.eval_episodes} episodes")
     t0 = time.perf_counter()
     eval_dir = args.work / "evals" / name
     shutil.rmtree(eval_dir, ignore_errors=True)
-    run_quiet(
+    run_cli(
         [str(BIN / "lerobot-eval"), f"--policy.path={run_dir / 'checkpoints/last/pretrained_model'}",
          f"--env.type=casil_{env}", f"--eval.n_episodes={args.eval_episodes}",
          f"--eval.batch_size={min(10, args.eval_episodes)}", "--policy.device=cpu", f"--output_dir={eval_dir}",
          f"--seed={args.eval_seed}"],
         logs / f"{name}.eval.log",
+        "benchmark",
     )
     overall = json.loads((eval_dir / "eval_info.json").read_text())["overall"]
     result = {

@@ -348,7 +348,6 @@ def annotate(
     phases_path = root / PHASES_FILENAME
     phases = json.loads(phases_path.read_text()) if phases_path.is_file() else None
     if from_expert_phases:
-        aligner = "expert_phases"
         alignment = expert_phase_alignment(root, episodes, tasks, task_priors, phases)
     else:
         alignment = align_dataset(
@@ -370,7 +369,7 @@ def annotate(
     stats = write_report(report_dir, alignment, task_priors, phases)
     print(
         f"casil-annotate: wrote {sum(len(s) for s in alignment.starts.values())} subtask rows for "
-        f"{len(alignment.starts)} episodes into {shards} shard(s) of {root} ({aligner} aligner)"
+        f"{len(alignment.starts)} episodes into {shards} shard(s) of {root} ({alignment.aligner} aligner)"
     )
     for task, entry in stats.items():
         extra = (

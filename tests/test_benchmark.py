@@ -30,7 +30,7 @@ def test_tiny_grid_writes_tables_and_resumes(tmp_path, monkeypatch, capsys):
 
     # A second run finds the finished cell and trains nothing.
     calls = []
-    monkeypatch.setattr(bench, "run_quiet", lambda cmd, log: calls.append(cmd))
+    monkeypatch.setattr(bench, "run_cli", lambda cmd, log, tag: calls.append(cmd))
     bench.main(args)
     assert calls == []
     assert json.loads((tmp_path / "out" / "results.json").read_text())["rows"] == result["rows"]
