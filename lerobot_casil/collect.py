@@ -1,13 +1,18 @@
 """`casil-collect`: record scripted-expert demonstrations into a local LeRobotDataset (v3) with cognition priors.
 
     casil-collect --env fetch --num-episodes 20 --root data/casil_fetch [--images] [--seed 0]
+    casil-collect --env kitchen --num-episodes 60 --root data/kitchen_orders --orders 0123 1023 --episode-length 360
 
 Writes, inside --root:
 - the LeRobotDataset (only successful episodes are kept; the rejection rate is printed);
 - ``cognition_priors/<task slug>.txt``: the task's prior file (with a ``# task:`` header), copied from
   ``configs/priors`` content shipped with the package;
-- ``expert_phases.json``: the expert's own phase per frame, {episode_index: [phase, ...]}. It is not a dataset
-  feature and no training code reads it; it exists only to score alignment.
+- ``expert_phases.json``: the expert's own phase per frame, {episode_index: [phase, ...]}: the position, in the
+  episode's prior list, of the skill the expert is doing. It is not a dataset feature and no training code
+  reads it; it exists only to score alignment (and for oracle labels, ``casil-annotate --from-expert-phases``).
+
+Kitchen can also demonstrate other subtask orders (``--orders 0123 1023 ...``): one task string and prior file
+per order, episodes cycling through them (see `lerobot_casil.envs.kitchen.kitchen_task`).
 
 The dataset is built in a temporary sibling folder and renamed into place at the end, so an interrupted run
 leaves no folder that looks like a complete dataset. Episode k is rolled out from env seed
@@ -42,6 +47,8 @@ class EnvSpec:
     priors: list[str]
     fps: int
     robot_type: str
+    # order -> (task string, priors), for an env whose subtasks can be done in any order (kitchen); None: one order
+    task_for_order: Callable | None = None
 
 
 def _fetch_spec(images: bool, image_size: int, expert_noise: float, seed: int) -> EnvSpec:
@@ -49,8 +56,8 @@ def _fetch_spec(images: bool, image_size: int, expert_noise: float, seed: int) -
     from lerobot_casil.experts.fetch import FetchExpert
 
     return EnvSpec(
-        make_env=lambda: FetchPickPlaceEnv(
-            obs_type="pixels_agent_pos" if images else "state", image_size=image_size
+        make_env=lambda **kw: FetchPickPlaceEnv(
+            obs_type="pixels_agent_pos" if images else "state", image_size=image_size, **kw
         ),
         make_expert=lambda: FetchExpert(action_noise=expert_noise, seed=seed),
         task=FETCH_TASK,
@@ -65,7 +72,8 @@ def _maze_spec(images: bool, image_size: int, expert_noise: float, seed: int) ->
     from lerobot_casil.experts.maze import MazeExpert
 
     return EnvSpec(
-        make_env=lambda: MazeTourEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size),
+        make_env=lambda **kw: MazeTourEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size,
+                                          **kw),
         make_expert=lambda: MazeExpert(action_noise=expert_noise, seed=seed),
         task=MAZE_TASK,
         priors=MAZE_PRIORS,
@@ -75,16 +83,18 @@ def _maze_spec(images: bool, image_size: int, expert_noise: float, seed: int) ->
 
 
 def _kitchen_spec(images: bool, image_size: int, expert_noise: float, seed: int) -> EnvSpec:
-    from lerobot_casil.envs.kitchen import KITCHEN_PRIORS, KITCHEN_TASK, KitchenEnv
+    from lerobot_casil.envs.kitchen import KITCHEN_PRIORS, KITCHEN_TASK, KitchenEnv, kitchen_task
     from lerobot_casil.experts.kitchen import KitchenExpert
 
     return EnvSpec(
-        make_env=lambda: KitchenEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size),
-        make_expert=lambda: KitchenExpert(action_noise=expert_noise, seed=seed),
+        make_env=lambda **kw: KitchenEnv(obs_type="pixels_agent_pos" if images else "state", image_size=image_size,
+                                         **kw),
+        make_expert=lambda order=None: KitchenExpert(action_noise=expert_noise, seed=seed, order=order),
         task=KITCHEN_TASK,
         priors=KITCHEN_PRIORS,
         fps=12,
         robot_type="franka",
+        task_for_order=kitchen_task,
     )
 
 
@@ -143,8 +153,15 @@ def collect(
     expert_noise: float = 0.05,
     max_attempts_factor: int = 3,
     progress: bool = True,
+    orders: list[list[int]] | None = None,
+    episode_length: int | None = None,
 ) -> dict:
-    """Collect `num_episodes` successful expert episodes into a new dataset at `root`. Returns a summary dict."""
+    """Collect `num_episodes` successful expert episodes into a new dataset at `root`. Returns a summary dict.
+
+    `orders` (kitchen only): subtask orders to demonstrate, e.g. [[0, 1, 2, 3], [1, 0, 2, 3]]; episode i does
+    them in ``orders[i % len(orders)]``, under that order's task string and with its own prior file, so the
+    dataset has one task per order. `episode_length`: the env's step limit (default: the env's own); orders
+    other than the prior's take longer (the expert homes the arm between subtasks)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
@@ -158,8 +175,16 @@ def collect(
             f"{root} already exists and is not empty. Choose another --root or delete it first; "
             "casil-collect never writes into an existing dataset."
         )
+    if episode_length is not None and episode_length < 1:
+        raise ValueError(f"--episode-length must be at least 1, got {episode_length}.")
     spec = ENVS[env_name](images, image_size, expert_noise, seed)
-    env, expert = spec.make_env(), spec.make_expert()
+    if orders:
+        if spec.task_for_order is None:
+            raise ValueError(f"--orders is only for envs whose subtasks can be done in any order (kitchen), not {env_name}.")
+        variants = [(*spec.task_for_order(list(o)), spec.make_expert(list(o))) for o in orders]  # may raise
+    else:
+        variants = [(spec.task, spec.priors, spec.make_expert())]
+    env = spec.make_env(**({} if episode_length is None else {"max_episode_steps": episode_length}))
     tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -181,12 +206,13 @@ def collect(
                 raise RuntimeError(
                     f"The {env_name} expert succeeded in only {len(phases)} of {attempts} attempts; giving up."
                 )
+            task, _, expert = variants[len(phases) % len(variants)]
             frames, ep_phases, success = rollout_expert(env, expert, SEED_OFFSET + 100_000 * seed + attempts)
             attempts += 1
             if not success:
                 continue
             for frame in frames:
-                ds.add_frame({**frame, "task": spec.task})
+                ds.add_frame({**frame, "task": task})
             ds.save_episode()
             phases[str(len(phases))] = ep_phases
             lengths.append(len(frames))
@@ -194,7 +220,8 @@ def collect(
         bar.close()
         ds.finalize()
         (tmp / PHASES_FILENAME).write_text(json.dumps(phases))
-        write_prior_file(tmp / DATASET_PRIORS_DIRNAME / f"{slugify(spec.task)}.txt", spec.task, spec.priors)
+        for task, priors, _ in variants:
+            write_prior_file(tmp / DATASET_PRIORS_DIRNAME / f"{slugify(task)}.txt", task, priors)
         if root.exists():
             root.rmdir()  # empty folder (checked above)
         os.replace(tmp, root)
@@ -210,7 +237,8 @@ def collect(
         "attempts": attempts,
         "rejection_rate": 1 - num_episodes / attempts,
         "mean_length": float(np.mean(lengths)),
-        "task": spec.task,
+        "task": variants[0][0],
+        "tasks": [v[0] for v in variants],
     }
     return summary
 
@@ -225,7 +253,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--images", action="store_true", help="also record a camera image (observation.image)")
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--expert-noise", type=float, default=0.05, help="std of the expert's action noise")
+    p.add_argument("--orders", nargs="+", default=None, metavar="ORDER",
+                   help="kitchen only: subtask orders to demonstrate, each as digits (0 microwave, 1 kettle, "
+                        "2 light switch, 3 slide cabinet), e.g. --orders 0123 1023; one task per order, "
+                        "episodes cycle through them")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="the env's step limit (default: the env's own; orders other than 0123 need ~360 on kitchen)")
     args = p.parse_args(argv)
+    orders = None
+    if args.orders:
+        bad = [o for o in args.orders if not o.isdigit()]
+        if bad:
+            p.error(f"--orders takes digit strings such as 0123, got {bad}")
+        orders = [[int(c) for c in o] for o in args.orders]
     try:
         s = collect(
             args.env,
@@ -236,6 +276,8 @@ def main(argv: list[str] | None = None) -> None:
             images=args.images,
             image_size=args.image_size,
             expert_noise=args.expert_noise,
+            orders=orders,
+            episode_length=args.episode_length,
         )
     except (FileExistsError, ValueError, RuntimeError) as e:
         print(f"casil-collect: error: {e}", file=sys.stderr)

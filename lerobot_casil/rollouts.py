@@ -79,7 +79,7 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
     task = env.task
     frames, positions, switches, last = [], [], [], None
     total_reward, terminated, truncated, step = 0.0, False, False, 0
-    num_skills = len(policy.config.task_priors[policy.tasks[0]])
+    num_skills = len(policy.config.task_priors[task])
     while not (terminated or truncated):
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [task]})
         action = post(policy.select_action(batch))
@@ -126,6 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder (created; existing files are replaced)")
     p.add_argument("--no-video", action="store_true", help="write the JSON files only")
     p.add_argument("--video-size", type=int, default=256, help="rendered frame size for state-only policies")
+    p.add_argument("--episode-length", type=int, default=None, help="the env's step limit (default: the env's own)")
     args = p.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -137,18 +138,31 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"casil-rollout: {args.policy_path} has no config.json; give a saved checkpoint folder.")
     if args.episodes < 1:
         raise SystemExit("casil-rollout: --episodes must be >= 1")
+    if args.episode_length is not None and args.episode_length < 1:
+        raise SystemExit("casil-rollout: --episode-length must be >= 1")
     policy, pre, post = load_policy(args.policy_path)
     policy.eval()
-    # Validate the commanded skills before any rollout (a clear error listing the known skills).
-    prior = policy.config.task_priors[policy.tasks[0]]
-    order_ids = [policy.resolve_skill(0, s) for s in args.skill_order]
-    order_positions = [prior.index(policy.options[i]) for i in order_ids]
     image_keys = list(policy.config.image_features)
     env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
         obs_type="pixels_agent_pos" if image_keys else "state",
         image_size=policy.config.image_features[image_keys[0]].shape[-1] if image_keys else args.video_size,
+        **({} if args.episode_length is None else {"episode_length": args.episode_length}),
     )
     env = env_cfg.make_one()
+    if env.task not in policy.tasks:
+        env.close()
+        raise SystemExit(f"casil-rollout: the {args.env} env's task {env.task!r} is not one this policy was trained on "
+                         f"({policy.tasks}).")
+    # Validate the commanded skills before any rollout (a clear error listing the known skills). Indices are
+    # positions in the env task's prior list.
+    task_id = policy.tasks.index(env.task)
+    prior = policy.config.task_priors[env.task]
+    try:
+        order_ids = [policy.resolve_skill(task_id, s) for s in args.skill_order]
+    except ValueError:
+        env.close()
+        raise
+    order_positions = [prior.index(policy.options[i]) for i in order_ids]
     args.out.mkdir(parents=True, exist_ok=True)
     records = []
     t0 = time.time()

@@ -127,3 +127,54 @@ def test_summed_reward_is_the_subtasks_completed(env_name):
         done = terminated or truncated
     env.close()
     assert total == info["subtasks_completed"] > 0
+
+
+def test_kitchen_orders_give_one_task_and_prior_file_per_order_in_that_order(tmp_path):
+    """--orders: episodes cycle through the orders, each under its order's task string and prior file, and the
+    expert completes the subtasks in that order (its phases are positions in the episode's prior)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_casil.envs.kitchen import kitchen_task
+
+    orders = [[0, 1, 2, 3], [2, 3, 0, 1]]
+    root = tmp_path / "orders"
+    summary = collect("kitchen", 2, root, "local/orders", orders=orders, episode_length=360, progress=False)
+    tasks = [kitchen_task(o)[0] for o in orders]
+    assert tasks[0] == KITCHEN_TASK and summary["tasks"] == tasks
+    ds = LeRobotDataset("local/orders", root=root)
+    episode_tasks = [ds[int(ds.meta.episodes["dataset_from_index"][i])]["task"] for i in range(2)]
+    assert episode_tasks == tasks
+    priors = load_task_priors(root / DATASET_PRIORS_DIRNAME, tasks)
+    assert priors[tasks[1]] == [KITCHEN_PRIORS[i] for i in orders[1]]
+    phases = json.loads((root / PHASES_FILENAME).read_text())["1"]
+    assert phases[0] == 0 and phases[-1] == 3 and np.all(np.diff(phases) >= 0)
+
+
+def test_kitchen_order_reaches_the_subtasks_in_the_commanded_order():
+    spec = ENVS["kitchen"](False, 96, 0.0, 0)
+    env = spec.make_env(max_episode_steps=360)
+    expert = spec.make_expert([3, 1, 2, 0])
+    env.reset(seed=7)
+    done = False
+    while not done:
+        action, _ = expert.act(env.raw_obs)
+        _, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    env.close()
+    assert env.completed == ["slide cabinet", "kettle", "light switch", "microwave"]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"env_name": "fetch", "orders": [[0, 1, 2, 3]]}, "only for envs whose subtasks"),
+        ({"env_name": "kitchen", "orders": [[0, 1, 2]]}, "each of the subtasks 0..3 once"),
+        ({"env_name": "kitchen", "orders": [[0, 1, 1, 3]]}, "each of the subtasks 0..3 once"),
+        ({"env_name": "kitchen", "episode_length": 0}, "--episode-length must be at least 1"),
+    ],
+)
+def test_bad_orders_raise_before_anything_is_written(tmp_path, kwargs, match):
+    root = tmp_path / "bad"
+    with pytest.raises(ValueError, match=match):
+        collect(num_episodes=1, root=root, repo_id="local/bad", progress=False, **kwargs)
+    assert not root.exists() and not list(tmp_path.iterdir())

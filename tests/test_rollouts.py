@@ -62,6 +62,16 @@ def test_rollout_follows_a_commanded_order_and_rejects_unknown_skills(checkpoint
                        "--skill-order", "Dance."])
     with pytest.raises(SystemExit, match="has no config.json"):
         casil_rollout(["--policy.path", str(tmp_path), "--env", "fetch", "--out", str(tmp_path / "y")])
+    with pytest.raises(SystemExit, match="task .* is not one this policy was trained on"):
+        casil_rollout(["--policy.path", str(path), "--env", "maze", "--out", str(tmp_path / "z")])
+
+
+def test_rollout_episode_length_sets_the_env_step_limit(checkpoint, tmp_path):
+    path, _ = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "1", "--out", str(tmp_path),
+                   "--no-video", "--episode-length", "7"])
+    record = json.loads((tmp_path / "episode_0_skills.json").read_text())
+    assert record["steps"] <= 7
 
 
 def test_skill_report_scores_the_generator_on_held_out_demos(checkpoint, tmp_path):

@@ -33,6 +33,19 @@ KITCHEN_PRIORS = [
     "Slide the cabinet door open.",
 ]
 KETTLE_QPOS = slice(23, 30)  # the kettle's free joint in the model's qpos
+_KITCHEN_CLAUSES = ["open the microwave", "put the kettle on the top burner", "switch on the light",
+                    "open the slide cabinet"]
+
+
+def kitchen_task(order: list[int]) -> tuple[str, list[str]]:
+    """Task string and prior list for doing the subtasks (0 microwave, 1 kettle, 2 light switch, 3 slide cabinet)
+    in `order`; `[0, 1, 2, 3]` gives `KITCHEN_TASK` and `KITCHEN_PRIORS`. The env's success does not depend on
+    the order, so every order is the same env; the task string (the goal G) is what tells a policy the order."""
+    if sorted(order) != list(range(len(KITCHEN_SUBTASKS))):
+        raise ValueError(f"a kitchen order lists each of the subtasks 0..3 once, got {list(order)}")
+    clauses = [_KITCHEN_CLAUSES[i] for i in order]
+    text = ", ".join(clauses[:-1]) + " and " + clauses[-1] + "."
+    return text[0].upper() + text[1:], [KITCHEN_PRIORS[i] for i in order]
 
 
 class KitchenEnv(BenchmarkEnv):

@@ -9,8 +9,10 @@ position-servo targets relative to the current joints and the arm moves about ha
 step, so the command is doubled. Joint-space segments move the arm back to its start pose between subtasks,
 which keeps later targets reachable.
 
-The expert reads the simulator (`env.raw_obs["model"]`, `["data"]`) and reports its phase: the subtask it is
-working on, 0..3 in the order microwave, kettle, light switch, slide cabinet.
+The expert reads the simulator (`env.raw_obs["model"]`, `["data"]`) and reports its phase: the position, in
+its `order`, of the subtask it is working on. Subtasks are numbered 0 microwave, 1 kettle, 2 light switch,
+3 slide cabinet; the default order is 0 1 2 3 (the task's prior order), and with another order phase 0 is
+the first subtask done.
 """
 
 from __future__ import annotations
@@ -67,7 +69,11 @@ class Segment:
 class KitchenExpert:
     num_phases = 4
 
-    def __init__(self, action_noise: float = 0.0, seed: int | None = None):
+    def __init__(self, action_noise: float = 0.0, seed: int | None = None, order: list[int] | None = None):
+        order = list(range(self.num_phases)) if order is None else [int(i) for i in order]
+        if sorted(order) != list(range(self.num_phases)):
+            raise ValueError(f"order must list each of the subtasks 0..{self.num_phases - 1} once, got {order}")
+        self.order = order
         self.action_noise = action_noise
         self.rng = np.random.default_rng(seed)
         self.reset()
@@ -119,11 +125,26 @@ class KitchenExpert:
 
     # ------------------------------------------------------------------ the plan
     def _make_plan(self) -> list[tuple[int, Segment]]:
-        q = self._data.qpos
-        r0 = self._rot0
-        never = lambda: False  # noqa: E731  (a segment that only ends by its step budget)
+        """The segments of every subtask, in `self.order`, each tagged with its position in that order.
 
-        # 0: microwave. Grasp the vertical handle, pull it round the hinge while turning the gripper with the door.
+        The demos' order (0 1 2 3) is the plan as first written: a joint-space homing move opens the kettle and
+        light-switch subtasks. Any other order opens every subtask but the first with such a move, so each
+        subtask starts from about the same arm pose whatever was done before it (a subtask's targets are read
+        from the simulator when the episode starts; the objects they belong to do not move before then)."""
+        blocks = [self._microwave(), self._kettle(), self._light_switch(), self._slide_cabinet()]
+        canonical = list(self.order) == list(range(self.num_phases))
+        plan: list[tuple[int, Segment]] = []
+        for position, subtask in enumerate(self.order):
+            segments = blocks[subtask]
+            if not canonical and position > 0 and segments[0].target is not None:
+                segments = [Segment(None, segments[0].grip, self._home_reached(0.1), 25), *segments]
+            plan += [(position, seg) for seg in segments]
+        return plan
+
+    def _microwave(self) -> list[Segment]:
+        """Grasp the vertical handle, pull it round the hinge while turning the gripper with the door."""
+        q, r0 = self._data.qpos, self._rot0
+        never = lambda: False  # noqa: E731  (a segment that only ends by its step budget)
         handle0 = self._site("microhandle_site")
         radius = handle0 - MICROWAVE_HINGE
 
@@ -132,18 +153,22 @@ class KitchenExpert:
             return MICROWAVE_HINGE + _rot_z(angle) @ radius + np.array([0.0, -0.005, 0.0]), _rot_z(angle) @ r0
 
         grasp = handle0 + [0.0, -0.005, 0.0]
-        plan = [
-            (0, self._reach(handle0 + [0.0, -0.12, 0.0], OPEN, 0.02, 40)),
-            (0, self._reach(grasp, OPEN, 0.008, 30, 0.02)),
-            (0, self._push(grasp, CLOSED, never, 4, 0.05)),
-            (0, Segment(lambda: on_arc(0.12), CLOSED, lambda: q[MICROWAVE_QPOS] < -0.55, 30, 0.02)),
-            (0, Segment(lambda: on_arc(0.0), OPEN, never, 3)),
-            (0, Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN, never, 8)),
+        return [
+            self._reach(handle0 + [0.0, -0.12, 0.0], OPEN, 0.02, 40),
+            self._reach(grasp, OPEN, 0.008, 30, 0.02),
+            self._push(grasp, CLOSED, never, 4, 0.05),
+            Segment(lambda: on_arc(0.12), CLOSED, lambda: q[MICROWAVE_QPOS] < -0.55, 30, 0.02),
+            Segment(lambda: on_arc(0.0), OPEN, never, 3),
+            Segment(lambda: (self._site("microhandle_site") + [0.08, -0.12, 0.0], r0), OPEN, never, 8),
         ]
-        # 1: kettle. Push it from the front, low on its body, towards the back (top) burner, with the fingers open
-        # (a wider contact that keeps it from spinning). Push straight back along +y, following the kettle's x and steering the contact point against its yaw:
-        # a push to the right of the centre turns it anticlockwise, so a kettle that has turned anticlockwise
-        # is pushed left of centre (0.3 m per rad, at most 4 cm). Without the yaw term it spins off the line.
+
+    def _kettle(self) -> list[Segment]:
+        """Push the kettle from the front, low on its body, towards the back (top) burner, with the fingers open
+        (a wider contact that keeps it from spinning). Push straight back along +y, following the kettle's x and
+        steering the contact point against its yaw: a push to the right of the centre turns it anticlockwise, so
+        a kettle that has turned anticlockwise is pushed left of centre (0.3 m per rad, at most 4 cm). Without
+        the yaw term it spins off the line."""
+        q, r0 = self._data.qpos, self._rot0
         kz = 1.70
         kx = float(q[KETTLE_X])
 
@@ -152,31 +177,36 @@ class KitchenExpert:
             x = q[KETTLE_X] - np.clip(KETTLE_YAW_GAIN * (yaw - KETTLE_YAW_GOAL), -0.04, 0.04)
             return np.array([x, q[KETTLE_Y] - 0.13, kz]), r0
 
-        plan += [
-            (1, Segment(None, OPEN, self._home_reached(0.15), 20)),
-            (1, self._reach([kx, 0.12, kz + 0.1], OPEN, 0.03, 30)),
-            (1, self._reach([kx, 0.17, kz], OPEN, 0.02, 20)),
-            (1, Segment(kettle_push, OPEN, lambda: q[KETTLE_Y] > 0.64, 60, 0.03)),
-            (1, self._retreat([0.0, -0.1, 0.05], OPEN, 5)),
+        return [
+            Segment(None, OPEN, self._home_reached(0.15), 20),
+            self._reach([kx, 0.12, kz + 0.1], OPEN, 0.03, 30),
+            self._reach([kx, 0.17, kz], OPEN, 0.02, 20),
+            Segment(kettle_push, OPEN, lambda: q[KETTLE_Y] > 0.64, 60, 0.03),
+            self._retreat([0.0, -0.1, 0.05], OPEN, 5),
         ]
-        # 2: light switch. Roll the open gripper so its fingers straddle the lever above and below, push it left.
+
+    def _light_switch(self) -> list[Segment]:
+        """Roll the open gripper so its fingers straddle the lever above and below, push it left."""
+        q = self._data.qpos
         light = self._site("light_site") + [0.0, 0.01, 0.0]
-        rolled = _rot_y(np.pi / 2) @ r0
-        plan += [
-            (2, Segment(None, OPEN, self._home_reached(0.1), 25)),
-            (2, self._reach(light + [0.08, -0.12, 0.0], OPEN, 0.02, 40, rotation=rolled)),
-            (2, self._reach(light + [0.06, 0.0, 0.0], OPEN, 0.02, 15, 0.02, rotation=rolled)),
-            (2, self._push(light + [-0.12, 0.0, 0.0], OPEN, lambda: q[LIGHT_QPOS] < -0.6, 40, 0.02, rotation=rolled)),
-            (2, self._retreat([0.0, -0.1, 0.0], OPEN, 4, rotation=rolled)),
+        rolled = _rot_y(np.pi / 2) @ self._rot0
+        return [
+            Segment(None, OPEN, self._home_reached(0.1), 25),
+            self._reach(light + [0.08, -0.12, 0.0], OPEN, 0.02, 40, rotation=rolled),
+            self._reach(light + [0.06, 0.0, 0.0], OPEN, 0.02, 15, 0.02, rotation=rolled),
+            self._push(light + [-0.12, 0.0, 0.0], OPEN, lambda: q[LIGHT_QPOS] < -0.6, 40, 0.02, rotation=rolled),
+            self._retreat([0.0, -0.1, 0.0], OPEN, 4, rotation=rolled),
         ]
-        # 3: slide cabinet. Push the handle from its left side to the right.
+
+    def _slide_cabinet(self) -> list[Segment]:
+        """Push the handle from its left side to the right."""
+        q = self._data.qpos
         slide = self._site("slide_site")
-        plan += [
-            (3, self._reach(slide + [-0.09, -0.1, 0.0], CLOSED, 0.02, 40)),
-            (3, self._reach(slide + [-0.07, 0.0, 0.0], CLOSED, 0.01, 30, 0.02)),
-            (3, self._push(slide + [0.32, 0.0, 0.0], CLOSED, lambda: q[SLIDE_QPOS] > 0.35, 60, 0.03)),
+        return [
+            self._reach(slide + [-0.09, -0.1, 0.0], CLOSED, 0.02, 40),
+            self._reach(slide + [-0.07, 0.0, 0.0], CLOSED, 0.01, 30, 0.02),
+            self._push(slide + [0.32, 0.0, 0.0], CLOSED, lambda: q[SLIDE_QPOS] > 0.35, 60, 0.03),
         ]
-        return plan
 
     def _home_reached(self, tol: float) -> Callable[[], bool]:
         return lambda: float(np.abs(self._data.qpos[:7] - self._home).max()) < tol
