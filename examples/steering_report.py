@@ -15,6 +15,7 @@ completed, and mean number of subtasks completed first and in the commanded orde
 import argparse
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,8 +58,11 @@ def main(argv=None):
         print(f"[steering_report] {name}: casil-rollout {' '.join(cmd)}", flush=True)
         casil_rollout(cmd)
         summary = json.loads((folder / "summary.json").read_text())
+        records = [json.loads(f.read_text()) for f in sorted(folder.glob("episode_*_skills.json"))]
+        # How often each subtask was completed, and the commonest order in which they were: what the policy did.
+        summary["subtask_counts"] = dict(Counter(x for r in records for x in r["completed_subtasks"]))
+        summary["commonest_completed"] = Counter(tuple(r["completed_subtasks"]) for r in records).most_common(1)[0]
         if not order:  # the generator's own order: score it against the demos' order
-            records = [json.loads(f.read_text()) for f in sorted(folder.glob("episode_*_skills.json"))]
             from lerobot_casil.rollouts import followed_order
 
             summary["mean_followed_commanded_subtasks"] = sum(followed_order(r, [0, 1, 2, 3]) for r in records) / len(
@@ -73,13 +77,17 @@ def main(argv=None):
         f"(evaluation seeds 1000-{999 + args.episodes}). The checkpoint's demos show the orders {seen}. Positions: 0 microwave, 1 kettle, 2 light switch, "
         "3 slide cabinet. 'In order' = subtasks completed first and in the commanded order (for the generator's "
         "own choice: in the demos' order).", "",
-        "| order | commanded | in the demos | success | mean subtasks (of 4) | mean subtasks in order |",
-        "|---|---|---|---|---|---|",
+        "| order | commanded | in the demos | success | mean subtasks (of 4) | mean subtasks in order "
+        "| episodes completing each subtask | commonest completed sequence |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['order_name']} | {r['order'] or '-'} | {'yes' if r['in_demos'] else 'no'} "
                      f"| {100 * r['success_rate']:.1f} % "
-                     f"| {r['mean_subtasks_completed']:.2f} | {r['mean_followed_commanded_subtasks']:.2f} |")
+                     f"| {r['mean_subtasks_completed']:.2f} | {r['mean_followed_commanded_subtasks']:.2f} "
+                     f"| {', '.join(f'{k} {v}' for k, v in sorted(r['subtask_counts'].items())) or 'none'} "
+                     f"| {' > '.join(r['commonest_completed'][0]) or 'none'} ({r['commonest_completed'][1]} of "
+                     f"{r['episodes']}) |")
     (args.out / "steering.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

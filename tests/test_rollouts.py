@@ -91,3 +91,34 @@ def test_skill_report_scores_the_generator_on_held_out_demos(checkpoint, tmp_pat
     assert result["frame_accuracy"] > 1.5 / len(priors)  # a 150-step generator already beats chance (1/K)
     assert result["rollouts"] == 2
     assert (tmp_path / "out" / "confusion.png").stat().st_size > 0 and (tmp_path / "out" / "timelines.png").exists()
+
+
+def test_steering_report_marks_the_orders_the_demos_show(tmp_path, monkeypatch):
+    """A CasIL trained on kitchen demos in two orders: the report runs every commanded order and says which of
+    them the demos showed (plumbing only: 10 training steps, 1 short episode per order)."""
+    from pathlib import Path
+
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.collect import collect
+
+    examples = Path(__file__).parents[1] / "examples"
+    monkeypatch.syspath_prepend(str(examples))
+    from steering_report import main as steering_report
+
+    root = tmp_path / "kitchen_orders"
+    collect("kitchen", 2, root, "local/kitchen_orders", orders=[[0, 1, 2, 3], [1, 0, 2, 3]], episode_length=360,
+            progress=False)
+    policy, meta = make_casil(root)
+    assert len(policy.tasks) == 2
+    train_steps(policy, meta, root, steps=10, batch_size=8)
+    path = tmp_path / "pretrained_model"
+    policy.save_pretrained(path)
+    for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
+        processor.save_pretrained(path)
+    steering_report(["--policy.path", str(path), "--episodes", "1", "--episode-length", "5",
+                     "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")])
+    rows = {r["order_name"]: r for r in json.loads((tmp_path / "out" / "steering.json").read_text())["rows"]}
+    assert {name for name, r in rows.items() if r["in_demos"]} == {"generator", "demo order", "kettle first"}
+    assert all(r["episodes"] == 1 and r["subtask_counts"] == {} for r in rows.values())  # 5 steps: nothing done
+    assert "| light first | [2, 0, 1, 3] | no |" in (tmp_path / "out" / "steering.md").read_text()
