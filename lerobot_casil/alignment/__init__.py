@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # bump when an aligner's output for the same input changes (2: controller_em var_floor 0.03)
 ALIGNMENT_COLUMNS = ("observation.state", "observation.environment_state", "action")
 
 

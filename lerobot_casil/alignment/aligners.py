@@ -83,6 +83,7 @@ def controller_em_align(
     max_iters: int = 30,
     ridge: float = 0.1,
     init_starts: list[np.ndarray] | None = None,
+    var_floor: float = 0.03,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -91,6 +92,11 @@ def controller_em_align(
     `episodes` hold (T_i, D) frames whose last `action_dim` columns are the actions. `ridge` is the ridge
     penalty per frame of a segment (0.03-0.3 gave the same fetch alignment; much smaller overfits short skills).
     `init_starts`: where EM starts (default: equal segments); a diagnostic, e.g. to start from known phases.
+    `var_floor`: the smallest residual variance of a controller, in standardised action units. Without a real
+    floor a skill that covers a few frames fits them almost exactly and claims a large likelihood, which pulls
+    boundaries towards short, over-fitted segments; 0.03 (a residual std of 0.17 action std) raised per-frame
+    accuracy on fetch from 94.5-97.1 % to 96.6-98.9 % and on kitchen from 56-61 % to 68-72 % (20/50/100
+    demos) against 1e-3, and left maze unchanged (`examples/alignment_report.py`).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -111,7 +117,7 @@ def controller_em_align(
             o_k = np.concatenate([o[b0:b1] for o, (b0, b1) in zip(obs, bounds, strict=True)])
             a_k = np.concatenate([a[b0:b1] for a, (b0, b1) in zip(act, bounds, strict=True)])
             w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
-            var = np.maximum((a_k - o_k @ w).var(0), 1e-3)
+            var = np.maximum((a_k - o_k @ w).var(0), var_floor)
             controllers.append((w, var))
         scores = [
             np.stack([-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1)
