@@ -79,12 +79,11 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
     task = env.task
     frames, positions, switches, last = [], [], [], None
     total_reward, terminated, truncated, step = 0.0, False, False, 0
-    num_skills = len(policy.config.task_priors[task])
+    prior = policy.config.task_priors[task]  # the policy looks its task up by this same string
     while not (terminated or truncated):
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [task]})
         action = post(policy.select_action(batch))
         skill = policy.current_skills()[0]
-        prior = policy.config.task_priors[policy.tasks[int(policy._state.task[0])]]
         index = prior.index(skill["text"])  # which skill of the prior (not how many skills ran before it)
         if (skill["position"], skill["option"]) != last:
             switches.append({"step": step, "skill_index": index, "chain_position": skill["position"],
@@ -92,7 +91,7 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
             last = (skill["position"], skill["option"])
         positions.append(index)
         if video:
-            frames.append(overlay(env.render(), skill["text"], positions, env._max_episode_steps, num_skills))
+            frames.append(overlay(env.render(), skill["text"], positions, env._max_episode_steps, len(prior)))
         obs, reward, terminated, truncated, info = env.step(action.numpy()[0])
         total_reward += float(reward)
         step += 1
@@ -149,19 +148,17 @@ def main(argv: list[str] | None = None) -> None:
         **({} if args.episode_length is None else {"episode_length": args.episode_length}),
     )
     env = env_cfg.make_one()
-    if env.task not in policy.tasks:
-        env.close()
-        raise SystemExit(f"casil-rollout: the {args.env} env's task {env.task!r} is not one this policy was trained on "
-                         f"({policy.tasks}).")
-    # Validate the commanded skills before any rollout (a clear error listing the known skills). Indices are
-    # positions in the env task's prior list.
-    task_id = policy.tasks.index(env.task)
-    prior = policy.config.task_priors[env.task]
+    # Validate the task and the commanded skills before any rollout (a clear error listing the known skills).
+    # Indices are positions in the env task's prior list.
     try:
-        order_ids = [policy.resolve_skill(task_id, s) for s in args.skill_order]
-    except ValueError:
+        if env.task not in policy.tasks:
+            raise SystemExit(f"casil-rollout: the {args.env} env's task {env.task!r} is not one this policy was "
+                             f"trained on ({policy.tasks}).")
+        order_ids = [policy.resolve_skill(policy.tasks.index(env.task), s) for s in args.skill_order]
+    except BaseException:
         env.close()
         raise
+    prior = policy.config.task_priors[env.task]
     order_positions = [prior.index(policy.options[i]) for i in order_ids]
     args.out.mkdir(parents=True, exist_ok=True)
     records = []

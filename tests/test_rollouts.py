@@ -10,17 +10,22 @@ from lerobot_casil.rollouts import main as casil_rollout
 from lerobot_casil.rollouts import overlay
 
 
-@pytest.fixture(scope="module")
-def checkpoint(fetch_dataset, tmp_path_factory):
-    """A briefly trained CasIL saved as lerobot-train saves it: weights, config and pre/post-processors."""
+def save_checkpoint(policy, meta, path):
+    """Save `policy` as lerobot-train saves it: weights, config and pre/post-processors."""
     from lerobot.policies.factory import make_pre_post_processors
 
-    policy, meta = make_casil(fetch_dataset)
-    train_steps(policy, meta, fetch_dataset, steps=150)
-    path = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
     policy.save_pretrained(path)
     for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
         processor.save_pretrained(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def checkpoint(fetch_dataset, tmp_path_factory):
+    """A briefly trained CasIL checkpoint folder."""
+    policy, meta = make_casil(fetch_dataset)
+    train_steps(policy, meta, fetch_dataset, steps=150)
+    path = save_checkpoint(policy, meta, tmp_path_factory.mktemp("ckpt") / "pretrained_model")
     return path, policy.config.task_priors[policy.tasks[0]]
 
 
@@ -98,8 +103,6 @@ def test_steering_report_marks_the_orders_the_demos_show(tmp_path, monkeypatch):
     them the demos showed (plumbing only: 10 training steps, 1 short episode per order)."""
     from pathlib import Path
 
-    from lerobot.policies.factory import make_pre_post_processors
-
     from lerobot_casil.collect import collect
 
     examples = Path(__file__).parents[1] / "examples"
@@ -112,10 +115,7 @@ def test_steering_report_marks_the_orders_the_demos_show(tmp_path, monkeypatch):
     policy, meta = make_casil(root)
     assert len(policy.tasks) == 2
     train_steps(policy, meta, root, steps=10, batch_size=8)
-    path = tmp_path / "pretrained_model"
-    policy.save_pretrained(path)
-    for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
-        processor.save_pretrained(path)
+    path = save_checkpoint(policy, meta, tmp_path / "pretrained_model")
     steering_report(["--policy.path", str(path), "--episodes", "1", "--episode-length", "5",
                      "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")])
     rows = {r["order_name"]: r for r in json.loads((tmp_path / "out" / "steering.json").read_text())["rows"]}
