@@ -130,7 +130,11 @@ def run_env(env: str, args) -> tuple[list, list]:
     eps = load_episode_arrays(root, meta.features)
     truth = [true_starts(phases[str(e)], len(priors)) for e in range(n)]
     starts, _ = controller_em_align(
-        [eps[e]["frames"] for e in range(n)], len(priors), eps[0]["action_dim"], init_starts=truth
+        [eps[e]["frames"] for e in range(n)],
+        len(priors),
+        eps[0]["action_dim"],
+        init_starts=truth,
+        event_columns=eps[0]["env_columns"],
     )
     fixed = Alignment(
         starts={e: list(s) for e, s in enumerate(starts)},

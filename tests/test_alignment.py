@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lerobot_casil.alignment import AlignmentError, align_dataset, monotonic_align, starts_to_labels
-from lerobot_casil.alignment.aligners import uniform_starts
+from lerobot_casil.alignment.aligners import controller_em_align, event_features, uniform_starts
 
 
 def brute_force(scores):
@@ -64,6 +64,47 @@ def test_controller_em_finds_the_expert_phases(fetch_dataset):
     uniform = align_dataset(fetch_dataset, meta.features, tasks, priors, aligner="uniform", use_cache=False)
     assert frame_accuracy(em, fetch_dataset) > 0.9
     assert frame_accuracy(em, fetch_dataset) > frame_accuracy(uniform, fetch_dataset)
+
+
+def _object_episodes(seed: int, n: int = 12):
+    """Two skills whose controllers differ but whose actions are noisy (actions alone place the boundary only
+    roughly) and two objects: the first moves in the 8 frames before the true boundary, the second in the 8
+    frames after it. Columns: 3 robot dims, the environment state (object 1, object 2, a dim that jitters every
+    frame, a fixed goal), 2 actions. Returns the episodes and the true boundaries."""
+    rng = np.random.default_rng(seed)
+    gains = 0.5 * rng.normal(size=(2, 3, 2))
+    episodes, bounds = [], []
+    for _ in range(n):
+        T = int(rng.integers(60, 80))
+        b = int(rng.integers(20, T - 20))
+        robot = rng.normal(size=(T, 3))
+        obj1, obj2 = np.zeros(T), np.zeros(T)
+        obj1[b - 8 : b] = 0.1
+        obj2[b : b + 8] = 0.1
+        env = np.stack([np.cumsum(obj1), np.cumsum(obj2), rng.normal(size=T), np.full(T, 0.5)], axis=1)
+        skill = (np.arange(T) >= b).astype(int)
+        act = np.einsum("td,tda->ta", robot, gains[skill]) + rng.normal(size=(T, 2))
+        episodes.append(np.concatenate([robot, env, act], axis=1))
+        bounds.append(b)
+    return episodes, bounds
+
+
+def test_event_dims_are_the_objects_that_move_now_and_then():
+    episodes, _ = _object_episodes(0)
+    events = event_features(episodes, num_skills=2, columns=(3, 7))
+    assert events is not None and events[0].shape[1] == 2  # the two objects; not the jitter, not the fixed goal
+    for e in events:  # normalised: each object's whole motion in an episode is about one unit
+        np.testing.assert_allclose(e.sum(0), 1.0, rtol=0.2)
+    assert event_features([x[:, [0, 1, 2, 5, 6, 7, 8]] for x in episodes], 2, (3, 5)) is None  # jitter + fixed
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])  # seed 2 needs the p(d | k) stage: under p(k | d) alone, skill 1 takes both
+def test_event_term_puts_each_objects_motion_in_one_skill(seed):
+    episodes, bounds = _object_episodes(seed)
+    with_events, _ = controller_em_align(episodes, 2, action_dim=2, event_columns=(3, 7))
+    without, _ = controller_em_align(episodes, 2, action_dim=2)
+    assert [int(s[1]) for s in with_events] == bounds
+    assert sum(int(s[1]) == b for s, b in zip(without, bounds, strict=True)) <= len(bounds) // 2  # actions alone
 
 
 def test_cache_is_reused_and_invalidated_by_new_priors(fetch_dataset, tmp_path, monkeypatch):

@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-CACHE_VERSION = 2  # bump when an aligner's output for the same input changes (2: controller_em var_floor 0.03)
+CACHE_VERSION = 3  # bump when an aligner's output changes for the same input (2: var_floor 0.03; 3: event term)
 ALIGNMENT_COLUMNS = ("observation.state", "observation.environment_state", "action")
 
 
@@ -87,7 +87,8 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
     """Read the numeric columns used for alignment from a dataset's parquet files, grouped by episode.
 
     Returns {episode_index: {"task_index": int, "frames": (T, D) float array sorted by frame_index,
-    "action_dim": number of trailing action columns in "frames"}}.
+    "action_dim": number of trailing action columns in "frames", "env_columns": (start, stop) of the
+    environment-state columns in "frames", or None}}.
     """
     import pyarrow.dataset as pads
 
@@ -115,6 +116,11 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
     # Actions last: aligners that model actions given observations split the columns at `action_dim`.
     frames = np.concatenate(parts, axis=1)
     action_dim = parts[-1].shape[1] if cols[-1] == "action" else 0
+    env_columns = None
+    if "observation.environment_state" in cols:
+        at = cols.index("observation.environment_state")
+        start = sum(p.shape[1] for p in parts[:at])
+        env_columns = (start, start + parts[at].shape[1])
     out: dict[int, dict] = {}
     for ep in np.unique(ep_idx):
         sel = np.flatnonzero(ep_idx == ep)
@@ -125,6 +131,7 @@ def load_episode_arrays(root: str | Path, features: dict) -> dict[int, dict]:
             "timestamp": timestamp[sel].astype(np.float64),
             "frames": frames[sel],
             "action_dim": action_dim,
+            "env_columns": env_columns,
         }
     return out
 
@@ -230,8 +237,13 @@ def align_dataset(
                 [annotation_rows.get(ep, []) for ep in eps], [data[ep]["timestamp"] for ep in eps], skills, eps, embed
             )
         else:
+            first = data[eps[0]]
             task_starts, task_scores = align_task(
-                aligner, [data[ep]["frames"] for ep in eps], len(skills), action_dim=data[eps[0]]["action_dim"]
+                aligner,
+                [data[ep]["frames"] for ep in eps],
+                len(skills),
+                action_dim=first["action_dim"],
+                event_columns=first["env_columns"],
             )
         for ep, s, sc in zip(eps, task_starts, task_scores, strict=True):
             starts[ep] = [int(v) for v in s]

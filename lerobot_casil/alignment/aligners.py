@@ -10,7 +10,10 @@ skills. They differ only in how they score frames against skills; the monotonic 
   the current controllers, refit each controller by ridge regression on its frames, repeat until the
   segmentation stops changing. This is hierarchical BC's "skill-conditioned action likelihood", constrained
   to the priors' order and count; it finds where the behaviour (the mapping from what is seen to what is
-  done) changes, which is what a human's skill boundary usually means.
+  done) changes, which is what a human's skill boundary usually means. When the dataset has an
+  ``observation.environment_state``, a second term says *which skill moves which object* (see
+  `event_features`): skills named by humans are goal-directed ("Open the microwave."), so all the motion of
+  an object that is otherwise still belongs to one skill, and EM learns which.
 - ``hmm``: A left-to-right hidden Markov model with one diagonal-Gaussian emission per
   skill over standardised state/action features, shared across all demos of a task, fitted by Viterbi EM
   (hard EM / segmental k-means): segment with the DP, refit each skill's Gaussian on its frames, repeat. It
@@ -76,6 +79,52 @@ def hmm_align(
     return starts, scores
 
 
+def event_features(
+    episodes: list[np.ndarray], num_skills: int, columns: tuple[int, int], rest_tol: float = 0.01
+) -> list[np.ndarray] | None:
+    """Per-frame motion of the *event dims* of the environment state, or None when there are none.
+
+    `columns` (start, stop) are the environment-state columns of each (T_i, D) episode. An event dim is one
+    that is still most of the time and moves now and then: it changes (by more than `rest_tol` of its range
+    over the task's demos) in fewer than 1 / (2 K) of the frames, i.e. for less than half of an average
+    skill. Objects a skill acts on (a microwave door, a light switch) are such dims; dims that move with the
+    robot (an object's position relative to the gripper) or all the time (a carried block, simulator jitter)
+    are not, and fixed dims (goal or landmark positions) never move. Returns, per episode, the (T_i, E)
+    absolute frame-to-frame change of the E event dims, each divided by its mean total change per episode
+    (so every object weighs about the same, whatever its units)."""
+    start, stop = columns
+    raw = [x[:, start:stop] for x in episodes]
+    allr = np.concatenate(raw)
+    span = allr.max(0) - allr.min(0)
+    deltas = [np.abs(np.diff(r, axis=0, prepend=r[:1])) for r in raw]
+    moving = (np.concatenate(deltas) > rest_tol * span).mean(0)
+    keep = (moving > 0) & (moving < 1.0 / (2 * num_skills))
+    if not keep.any():
+        return None
+    total = np.mean([d[:, keep].sum(0) for d in deltas], axis=0)
+    return [d[:, keep] / total for d in deltas]
+
+
+def _event_scores(
+    events: list[np.ndarray], starts: list[np.ndarray], num_skills: int, given: str, alpha: float = 0.01
+) -> list[np.ndarray]:
+    """(T_i, K) log-probabilities, per frame, of its object motion under each skill.
+
+    `owned[k, d]` is the motion of event dim d that falls in skill k under the current segmentation (plus
+    `alpha`). A frame scores sum_d e_td log p, with p = p(k | d) for `given="dim"` (which skill owns each
+    object) or p = p(d | k) for `given="skill"` (which objects each skill moves). p(d | k) = p(k | d) p(d) /
+    p(k) adds a pull towards skills that own little motion, so it also separates two objects that one skill
+    has taken, but it is slow to leave equal segments; controller_em therefore converges under p(k | d) first
+    and then refines under p(d | k). Frames where nothing moves score 0 for every skill."""
+    owned = np.full((num_skills, events[0].shape[1]), alpha)
+    for e, s in zip(events, starts, strict=True):
+        labels = starts_to_labels(s, len(e))
+        for k in range(num_skills):
+            owned[k] += e[labels == k].sum(0)
+    log_p = np.log(owned / owned.sum(0 if given == "dim" else 1, keepdims=True))
+    return [e @ log_p.T for e in events]
+
+
 def controller_em_align(
     episodes: list[np.ndarray],
     num_skills: int,
@@ -84,10 +133,13 @@ def controller_em_align(
     ridge: float = 0.1,
     init_starts: list[np.ndarray] | None = None,
     var_floor: float = 0.03,
+    event_columns: tuple[int, int] | None = None,
+    event_weight: float = 20.0,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
-    Returns the start frames and the final (T_i, K) per-frame action log-likelihoods.
+    Returns the start frames and the final (T_i, K) per-frame scores the segmentation maximised (action
+    log-likelihoods, plus `event_weight` x the event term when there is one).
 
     `episodes` hold (T_i, D) frames whose last `action_dim` columns are the actions. `ridge` is the ridge
     penalty per frame of a segment (0.03-0.3 gave the same fetch alignment; much smaller overfits short skills).
@@ -97,6 +149,12 @@ def controller_em_align(
     boundaries towards short, over-fitted segments; 0.03 (a residual std of 0.17 action std) raised per-frame
     accuracy on fetch from 94.5-97.1 % to 96.6-98.9 % and on kitchen from 56-61 % to 68-72 % (20/50/100
     demos) against 1e-3, and left maze unchanged (`examples/alignment_report.py`).
+    `event_columns`: (start, stop) of the environment-state columns in `episodes`; adds the event term of
+    `event_features` / `_event_scores` with weight `event_weight` (per unit of normalised object motion;
+    an object's whole motion in one episode is one unit). On kitchen it raised per-frame accuracy from
+    71.7 / 67.7 / 68.3 % to 86.1 / 86.3 / 86.4 % (20/50/100 demos); with the first stage alone, weights 20-50
+    gave 85-86 % at every size, 10 dropped to 75 % at 100 demos and 50 cost fetch 12 points at 20 demos (its
+    block's z is an event dim there); maze (no event dims) is unchanged.
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -109,25 +167,31 @@ def controller_em_align(
     obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
     act = [f[:, -action_dim:] for f in feats]
     eye = np.eye(obs[0].shape[1])
+    events = event_features(episodes, num_skills, event_columns) if event_columns is not None else None
     starts = init_starts if init_starts is not None else [uniform_starts(len(x), num_skills) for x in feats]
-    for _ in range(max_iters):
-        controllers = []
-        for k in range(num_skills):
-            bounds = [(list(s) + [len(o)])[k : k + 2] for s, o in zip(starts, obs, strict=True)]
-            o_k = np.concatenate([o[b0:b1] for o, (b0, b1) in zip(obs, bounds, strict=True)])
-            a_k = np.concatenate([a[b0:b1] for a, (b0, b1) in zip(act, bounds, strict=True)])
-            w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
-            var = np.maximum((a_k - o_k @ w).var(0), var_floor)
-            controllers.append((w, var))
-        scores = [
-            np.stack([-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1)
-            for o, a in zip(obs, act, strict=True)
-        ]
-        new_starts = [monotonic_align(sc) for sc in scores]
-        converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
-        starts = new_starts
-        if converged:
-            break
+    stages = ("dim", "skill") if events is not None else (None,)
+    for given in stages:  # EM to convergence under each event model in turn (see _event_scores)
+        for _ in range(max_iters):
+            controllers = []
+            for k in range(num_skills):
+                bounds = [(list(s) + [len(o)])[k : k + 2] for s, o in zip(starts, obs, strict=True)]
+                o_k = np.concatenate([o[b0:b1] for o, (b0, b1) in zip(obs, bounds, strict=True)])
+                a_k = np.concatenate([a[b0:b1] for a, (b0, b1) in zip(act, bounds, strict=True)])
+                w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
+                var = np.maximum((a_k - o_k @ w).var(0), var_floor)
+                controllers.append((w, var))
+            scores = [
+                np.stack([-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1)
+                for o, a in zip(obs, act, strict=True)
+            ]
+            if given is not None:
+                event_scores = _event_scores(events, starts, num_skills, given)
+                scores = [sc + event_weight * ev for sc, ev in zip(scores, event_scores, strict=True)]
+            new_starts = [monotonic_align(sc) for sc in scores]
+            converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
+            starts = new_starts
+            if converged:
+                break
     return starts, scores
 
 
@@ -142,11 +206,17 @@ def uniform_align(episodes: list[np.ndarray], num_skills: int) -> tuple[list[np.
 
 
 def align_task(
-    name: str, episodes: list[np.ndarray], num_skills: int, action_dim: int = 0
+    name: str,
+    episodes: list[np.ndarray],
+    num_skills: int,
+    action_dim: int = 0,
+    event_columns: tuple[int, int] | None = None,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Run a numeric aligner on one task's episodes: (start frames, (T_i, K) score matrices) per episode."""
+    """Run a numeric aligner on one task's episodes: (start frames, (T_i, K) score matrices) per episode.
+
+    `event_columns`: where the environment state sits in the frames (controller_em's event term), if any."""
     if name == "controller_em":
-        return controller_em_align(episodes, num_skills, action_dim)
+        return controller_em_align(episodes, num_skills, action_dim, event_columns=event_columns)
     if name == "uniform":
         return uniform_align(episodes, num_skills)
     if name == "hmm":
