@@ -123,3 +123,23 @@ def test_cache_is_reused_and_invalidated_by_new_priors(fetch_dataset, tmp_path, 
     align_dataset(fetch_dataset, meta.features, tasks, {task: ["A.", "B.", "C."]})
     assert len(calls) == 2
     assert len(list(tmp_path.glob("*.json"))) == 2
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_features_let_controllers_be_nonlinear(seed):
+    """Two skills whose actions are +-(|s|^2 - 2) of a 2-D state: no linear map of s (nor a bias) tells them
+    apart, the default random Fourier features do."""
+    rng = np.random.default_rng(seed)
+    episodes, bounds = [], []
+    for _ in range(10):
+        T = int(rng.integers(60, 80))
+        b = int(rng.integers(20, T - 20))
+        s = rng.normal(size=(T, 2))
+        a = np.where(np.arange(T) < b, 1.0, -1.0) * ((s**2).sum(1) - 2.0) + 0.1 * rng.normal(size=T)
+        episodes.append(np.concatenate([s, a[:, None]], axis=1))
+        bounds.append(b)
+    nonlinear, _ = controller_em_align(episodes, 2, action_dim=1)
+    linear, _ = controller_em_align(episodes, 2, action_dim=1, random_features=0)
+    error = lambda starts: np.mean([abs(int(st[1]) - b) for st, b in zip(starts, bounds, strict=True)])  # noqa: E731
+    assert error(nonlinear) <= 0.5
+    assert error(linear) > 5

@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-CACHE_VERSION = 3  # bump when an aligner's output changes for the same input (2: var_floor 0.03; 3: event term)
+CACHE_VERSION = 4  # bump when an aligner's output changes for the same input (2: var_floor; 3: events; 4: features)
 ALIGNMENT_COLUMNS = ("observation.state", "observation.environment_state", "action")
 
 

@@ -5,8 +5,8 @@ skills. They differ only in how they score frames against skills; the monotonic 
 
 - ``uniform``: K equal-length segments. A baseline and a sanity check, not a real aligner.
 - ``controller_em``: the offline default. Each skill is modelled as its own linear-Gaussian controller,
-  a_t ~ N(W_k [s_t; 1], diag(v_k)), over standardised observations s_t (state and environment state) and
-  actions a_t, shared across all demos of a task. Viterbi EM: segment every demo with the monotonic DP under
+  a_t ~ N(W_k [s_t; phi(s_t); 1], diag(v_k)), over standardised observations s_t (state and environment
+  state), fixed random Fourier features phi(s_t) of them, and actions a_t, shared across all demos of a task. Viterbi EM: segment every demo with the monotonic DP under
   the current controllers, refit each controller by ridge regression on its frames, repeat until the
   segmentation stops changing. This is hierarchical BC's "skill-conditioned action likelihood", constrained
   to the priors' order and count; it finds where the behaviour (the mapping from what is seen to what is
@@ -135,6 +135,8 @@ def controller_em_align(
     var_floor: float = 0.03,
     event_columns: tuple[int, int] | None = None,
     event_weight: float = 20.0,
+    random_features: int = 128,
+    feature_bandwidth: float = 2.0,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -155,6 +157,13 @@ def controller_em_align(
     71.7 / 67.7 / 68.3 % to 86.1 / 86.3 / 86.4 % (20/50/100 demos); with the first stage alone, weights 20-50
     gave 85-86 % at every size, 10 dropped to 75 % at 100 demos and 50 cost fetch 12 points at 20 demos (its
     block's z is an event dim there); maze (no event dims) is unchanged.
+    `random_features`: adds that many random Fourier features cos(s P / bandwidth + phase) of the standardised
+    observation to each controller's input (0: linear controllers). A linear map of the state cannot steer a
+    ball through a maze's walls; these make each controller a smooth nonlinear map while keeping its closed-form
+    ridge fit. 128 features at bandwidth 2 (in observation standard deviations) took maze from 83.8 / 76.3 /
+    77.5 % to 84.2 / 85.8 / 85.7 % (20/50/100 demos; other feature seeds 83.5-87.1 %), left fetch within
+    +-0.3 points and kitchen at 50/100 demos within 0.1, and cost kitchen 2 points at 20 demos (86.1 -> 83.9).
+    256 features, or bandwidth 3, were less even (fetch 94-95 % at some sizes).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -164,7 +173,20 @@ def controller_em_align(
     allx = np.concatenate(episodes)
     mu, sd = allx.mean(0), allx.std(0) + 1e-6
     feats = [(x - mu) / sd for x in episodes]
-    obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
+    obs_dim = feats[0].shape[1] - action_dim
+    if random_features > 0:
+        rng = np.random.default_rng(0)  # fixed: the same features, hence the same alignment, every run
+        proj = rng.normal(size=(obs_dim, random_features)) / feature_bandwidth
+        phase = rng.uniform(0.0, 2.0 * np.pi, random_features)
+        scale = np.sqrt(2.0 / obs_dim)
+        obs = [
+            np.concatenate(
+                [f[:, :-action_dim], scale * np.cos(f[:, :-action_dim] @ proj + phase), np.ones((len(f), 1))], 1
+            )
+            for f in feats
+        ]
+    else:
+        obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
     act = [f[:, -action_dim:] for f in feats]
     eye = np.eye(obs[0].shape[1])
     events = event_features(episodes, num_skills, event_columns) if event_columns is not None else None
