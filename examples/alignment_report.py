@@ -135,6 +135,7 @@ def run_env(env: str, args) -> tuple[list, list]:
         eps[0]["action_dim"],
         init_starts=truth,
         event_columns=eps[0]["env_columns"],
+        search=False,  # EM's fixed point near the truth, not where the boundary search would take it
     )
     fixed = Alignment(
         starts={e: list(s) for e, s in enumerate(starts)},

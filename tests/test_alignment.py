@@ -107,6 +107,30 @@ def test_event_term_puts_each_objects_motion_in_one_skill(seed):
     assert sum(int(s[1]) == b for s, b in zip(without, bounds, strict=True)) <= len(bounds) // 2  # actions alone
 
 
+@pytest.mark.parametrize("seed", [0, 5])  # seeds where EM alone, started 25 frames late, stays there
+def test_boundary_search_frees_a_boundary_that_em_leaves_a_sub_motion_away(seed):
+    """Started with the boundary past both objects' motion, EM keeps both motions in skill 0 (each frame's
+    move alone does not pay); shifting the boundary in every episode at once, then refitting, does."""
+    episodes, bounds = _object_episodes(seed)
+    late = [np.array([0, min(b + 25, len(x) - 2)]) for x, b in zip(episodes, bounds, strict=True)]
+    kwargs = dict(action_dim=2, event_columns=(3, 7), init_starts=late)
+    searched, _ = controller_em_align(episodes, 2, **kwargs)  # default: on, as the task has >= K event dims
+    stuck, _ = controller_em_align(episodes, 2, search=False, **kwargs)
+    error = lambda starts: np.mean([abs(int(st[1]) - b) for st, b in zip(starts, bounds, strict=True)])  # noqa: E731
+    assert error(searched) == 0.0
+    assert error(stuck) >= 10.0
+
+
+def test_boundary_search_is_off_without_event_dims(monkeypatch):
+    import lerobot_casil.alignment.aligners as aligners
+
+    monkeypatch.setattr(aligners, "_boundary_search", lambda *a, **k: pytest.fail("search ran without events"))
+    episodes, _ = _object_episodes(0)
+    controller_em_align(episodes, 2, action_dim=2)  # no event columns
+    one_object = [x[:, [0, 1, 2, 3, 5, 6, 7, 8]] for x in episodes]  # object 1 only: 1 event dim < K = 2
+    controller_em_align(one_object, 2, action_dim=2, event_columns=(3, 6))
+
+
 def test_cache_is_reused_and_invalidated_by_new_priors(fetch_dataset, tmp_path, monkeypatch):
     import lerobot_casil.alignment as alignment_mod
 

@@ -6,14 +6,16 @@ skills. They differ only in how they score frames against skills; the monotonic 
 - ``uniform``: K equal-length segments. A baseline and a sanity check, not a real aligner.
 - ``controller_em``: the offline default. Each skill is modelled as its own linear-Gaussian controller,
   a_t ~ N(W_k [s_t; phi(s_t); 1], diag(v_k)), over standardised observations s_t (state and environment
-  state), fixed random Fourier features phi(s_t) of them, and actions a_t, shared across all demos of a task. Viterbi EM: segment every demo with the monotonic DP under
-  the current controllers, refit each controller by ridge regression on its frames, repeat until the
-  segmentation stops changing. This is hierarchical BC's "skill-conditioned action likelihood", constrained
-  to the priors' order and count; it finds where the behaviour (the mapping from what is seen to what is
-  done) changes, which is what a human's skill boundary usually means. When the dataset has an
+  state), fixed random Fourier features phi(s_t) of them, and actions a_t, shared across all demos of a
+  task. Viterbi EM: segment every demo with the monotonic DP under the current controllers, refit each
+  controller by ridge regression on its frames, repeat until the segmentation stops changing. This is
+  hierarchical BC's "skill-conditioned action likelihood", constrained to the priors' order and count; it
+  finds where the behaviour (the mapping from what is seen to what is done) changes, which is what a human's
+  skill boundary usually means. When the dataset has an
   ``observation.environment_state``, a second term says *which skill moves which object* (see
   `event_features`): skills named by humans are goal-directed ("Open the microwave."), so all the motion of
-  an object that is otherwise still belongs to one skill, and EM learns which.
+  an object that is otherwise still belongs to one skill, and EM learns which. Where such object motion can
+  anchor every boundary, a search over whole-dataset boundary shifts follows EM (`_boundary_search`).
 - ``hmm``: A left-to-right hidden Markov model with one diagonal-Gaussian emission per
   skill over standardised state/action features, shared across all demos of a task, fitted by Viterbi EM
   (hard EM / segmental k-means): segment with the DP, refit each skill's Gaussian on its frames, repeat. It
@@ -24,10 +26,13 @@ skills. They differ only in how they score frames against skills; the monotonic 
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from .monotonic import AlignmentError, monotonic_align, starts_to_labels
 
+logger = logging.getLogger(__name__)
 NUMERIC_ALIGNERS = ("controller_em", "hmm", "uniform")  # need only the numeric columns
 ALIGNERS = (*NUMERIC_ALIGNERS, "clip", "annotations")
 
@@ -137,6 +142,7 @@ def controller_em_align(
     event_weight: float = 20.0,
     random_features: int = 128,
     feature_bandwidth: float = 2.0,
+    search: bool | None = None,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -164,56 +170,163 @@ def controller_em_align(
     77.5 % to 84.2 / 85.8 / 85.7 % (20/50/100 demos; other feature seeds 83.5-87.1 %), left fetch within
     +-0.3 points and kitchen at 50/100 demos within 0.1, and cost kitchen 2 points at 20 demos (86.1 -> 83.9).
     256 features, or bandwidth 3, were less even (fetch 94-95 % at some sizes).
+    `search`: after EM, look for better segmentations by shifting one boundary in every episode at once (see
+    `_boundary_search`). None (default): only when the task has at least K event dims, so object motion can
+    anchor every boundary. Without that evidence the search makes things worse, because the controllers'
+    likelihood alone prefers wrong segmentations (a prototype with shifts of up to 24 frames took fetch from
+    98.7 to 80.8 % and maze from 85.8 to 69.4 % at 50 demos, even scored on held-out episodes). With it, kitchen
+    went from 83.9 / 86.2 / 86.3 % to 91.4 / 96.8 / 96.7 % per-frame accuracy (20/50/100 demos; boundary error
+    2.85 / 1.07 / 1.10 % of the episode) and its alignment from a few seconds to 17 / 43 / 86 s.
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
     for i, x in enumerate(episodes):
         if len(x) < num_skills:
             raise AlignmentError(f"episode {i} has {len(x)} frames, fewer than its {num_skills} skills")
-    allx = np.concatenate(episodes)
-    mu, sd = allx.mean(0), allx.std(0) + 1e-6
-    feats = [(x - mu) / sd for x in episodes]
-    obs_dim = feats[0].shape[1] - action_dim
-    if random_features > 0:
-        rng = np.random.default_rng(0)  # fixed: the same features, hence the same alignment, every run
-        proj = rng.normal(size=(obs_dim, random_features)) / feature_bandwidth
-        phase = rng.uniform(0.0, 2.0 * np.pi, random_features)
-        scale = np.sqrt(2.0 / obs_dim)
-        obs = [
-            np.concatenate(
-                [f[:, :-action_dim], scale * np.cos(f[:, :-action_dim] @ proj + phase), np.ones((len(f), 1))], 1
+    model = _ControllerModel(
+        episodes,
+        num_skills,
+        action_dim,
+        ridge,
+        var_floor,
+        event_columns,
+        event_weight,
+        random_features,
+        feature_bandwidth,
+    )
+    starts = init_starts if init_starts is not None else [uniform_starts(len(x), num_skills) for x in episodes]
+    starts, scores = model.viterbi_em(starts, max_iters)
+    if search is None:
+        search = model.events is not None and model.events[0].shape[1] >= num_skills
+    if search:
+        starts, scores = _boundary_search(model, starts, scores)
+    return starts, scores
+
+
+class _ControllerModel:
+    """controller_em's model of one task's demos: standardised observations (plus random features), actions,
+    event dims; fits controllers to a segmentation and scores frames."""
+
+    def __init__(
+        self,
+        episodes,
+        num_skills,
+        action_dim,
+        ridge,
+        var_floor,
+        event_columns,
+        event_weight,
+        random_features,
+        bandwidth,
+    ):
+        self.num_skills, self.ridge, self.var_floor, self.event_weight = num_skills, ridge, var_floor, event_weight
+        allx = np.concatenate(episodes)
+        mu, sd = allx.mean(0), allx.std(0) + 1e-6
+        feats = [(x - mu) / sd for x in episodes]
+        observed = [f[:, :-action_dim] for f in feats]
+        parts = [observed]
+        if random_features > 0:
+            rng = np.random.default_rng(0)  # fixed: the same features, hence the same alignment, every run
+            proj = rng.normal(size=(observed[0].shape[1], random_features)) / bandwidth
+            phase = rng.uniform(0.0, 2.0 * np.pi, random_features)
+            scale = np.sqrt(2.0 / observed[0].shape[1])
+            parts.append([scale * np.cos(o @ proj + phase) for o in observed])
+        parts.append([np.ones((len(o), 1)) for o in observed])
+        self.obs = [np.concatenate(p, axis=1) for p in zip(*parts, strict=True)]
+        self.act = [f[:, -action_dim:] for f in feats]
+        self.events = event_features(episodes, num_skills, event_columns) if event_columns is not None else None
+
+    def fit(self, starts, episodes=None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Ridge-fit one controller (weights, residual variance) per skill on `episodes` (default: all)."""
+        episodes = range(len(self.obs)) if episodes is None else episodes
+        eye = np.eye(self.obs[0].shape[1])
+        controllers = []
+        for k in range(self.num_skills):
+            bounds = {i: (list(starts[i]) + [len(self.obs[i])])[k : k + 2] for i in episodes}
+            o_k = np.concatenate([self.obs[i][b0:b1] for i, (b0, b1) in bounds.items()])
+            a_k = np.concatenate([self.act[i][b0:b1] for i, (b0, b1) in bounds.items()])
+            w = np.linalg.solve(o_k.T @ o_k + self.ridge * len(o_k) * eye, o_k.T @ a_k)
+            controllers.append((w, np.maximum((a_k - o_k @ w).var(0), self.var_floor)))
+        return controllers
+
+    def action_scores(self, controllers, episodes=None) -> list[np.ndarray]:
+        episodes = range(len(self.obs)) if episodes is None else episodes
+        return [
+            np.stack(
+                [-0.5 * (((self.act[i] - self.obs[i] @ w) ** 2) / v + np.log(v)).sum(1) for w, v in controllers], axis=1
             )
-            for f in feats
+            for i in episodes
         ]
-    else:
-        obs = [np.concatenate([f[:, :-action_dim], np.ones((len(f), 1))], axis=1) for f in feats]
-    act = [f[:, -action_dim:] for f in feats]
-    eye = np.eye(obs[0].shape[1])
-    events = event_features(episodes, num_skills, event_columns) if event_columns is not None else None
-    starts = init_starts if init_starts is not None else [uniform_starts(len(x), num_skills) for x in feats]
-    stages = ("dim", "skill") if events is not None else (None,)
-    for given in stages:  # EM to convergence under each event model in turn (see _event_scores)
-        for _ in range(max_iters):
-            controllers = []
-            for k in range(num_skills):
-                bounds = [(list(s) + [len(o)])[k : k + 2] for s, o in zip(starts, obs, strict=True)]
-                o_k = np.concatenate([o[b0:b1] for o, (b0, b1) in zip(obs, bounds, strict=True)])
-                a_k = np.concatenate([a[b0:b1] for a, (b0, b1) in zip(act, bounds, strict=True)])
-                w = np.linalg.solve(o_k.T @ o_k + ridge * len(o_k) * eye, o_k.T @ a_k)
-                var = np.maximum((a_k - o_k @ w).var(0), var_floor)
-                controllers.append((w, var))
-            scores = [
-                np.stack([-0.5 * (((a - o @ w) ** 2) / var + np.log(var)).sum(1) for w, var in controllers], axis=1)
-                for o, a in zip(obs, act, strict=True)
-            ]
-            if given is not None:
-                event_scores = _event_scores(events, starts, num_skills, given)
-                scores = [sc + event_weight * ev for sc, ev in zip(scores, event_scores, strict=True)]
-            new_starts = [monotonic_align(sc) for sc in scores]
-            converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
-            starts = new_starts
-            if converged:
-                break
+
+    def viterbi_em(self, starts, max_iters):
+        """EM to convergence (or `max_iters`) under each event model in turn (see _event_scores)."""
+        for given in ("dim", "skill") if self.events is not None else (None,):
+            for _ in range(max_iters):
+                scores = self.action_scores(self.fit(starts))
+                if given is not None:
+                    event_scores = _event_scores(self.events, starts, self.num_skills, given)
+                    scores = [sc + self.event_weight * ev for sc, ev in zip(scores, event_scores, strict=True)]
+                new_starts = [monotonic_align(sc) for sc in scores]
+                converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
+                starts = new_starts
+                if converged:
+                    break
+        return starts, scores
+
+    def held_out_objective(self, starts) -> float:
+        """How well a segmentation explains the demos: each frame's action log-likelihood under its skill's
+        controller fitted on the *other* half of the episodes (even / odd), plus `event_weight` x its object
+        motion's log p(d | k). Held out, so that flexible controllers cannot buy likelihood by over-fitting
+        (in-sample, wrong kitchen segmentations at 20 demos scored higher than the truth; held out they do not)."""
+        total = 0.0
+        index = np.arange(len(self.obs))
+        for fold in (0, 1):
+            train, test = index[index % 2 != fold], index[index % 2 == fold]
+            if len(train) == 0 or len(test) == 0:
+                continue
+            controllers = self.fit(starts, train)
+            for i, sc in zip(test, self.action_scores(controllers, test), strict=True):
+                total += sc[np.arange(len(sc)), starts_to_labels(starts[i], len(sc))].sum()
+        if self.events is not None:
+            for st, ev in zip(starts, _event_scores(self.events, starts, self.num_skills, "skill"), strict=True):
+                total += self.event_weight * ev[np.arange(len(ev)), starts_to_labels(st, len(ev))].sum()
+        return float(total)
+
+
+SHIFTS = (-0.375, -0.25, -0.125, -0.0625, 0.0625, 0.125, 0.25, 0.375)  # of the mean skill length
+
+
+def _boundary_search(model: _ControllerModel, starts, scores, em_iters: int = 3, max_moves: int = 30):
+    """Greedy search over whole-dataset boundary shifts, scored by `model.held_out_objective`.
+
+    Viterbi EM moves boundaries frame by frame with the controllers fitted to the current segmentation, so a
+    boundary that sits a whole sub-motion away from where it should be (kitchen: the kettle push given to the
+    light switch) stays there: moving it makes sense only once the controllers are refitted. Each move shifts
+    boundary k in every episode by the same fraction of the mean skill length (SHIFTS), runs `em_iters` of EM
+    from there, and is kept if it scores best of all moves and better than the current segmentation; it stops
+    when no move helps (or after `max_moves`)."""
+    num_skills = model.num_skills
+    mean_len = np.mean([len(o) for o in model.obs]) / num_skills
+    shifts = sorted({int(np.sign(f) * max(1, round(abs(f) * mean_len))) for f in SHIFTS})
+    current = model.held_out_objective(starts)
+    for _ in range(max_moves):
+        best = None
+        for k in range(1, num_skills):
+            for d in shifts:
+                moved = []
+                for st, o in zip(starts, model.obs, strict=True):
+                    st = st.copy()
+                    upper = st[k + 1] - 1 if k + 1 < num_skills else len(o) - 1
+                    st[k] = np.clip(st[k] + d, st[k - 1] + 1, upper)
+                    moved.append(st)
+                cand, cand_scores = model.viterbi_em(moved, em_iters)
+                value = model.held_out_objective(cand)
+                if value > current and (best is None or value > best[0]):
+                    best = (value, cand, cand_scores, k, d)
+        if best is None:
+            break
+        current, starts, scores = best[0], best[1], best[2]
+        logger.info(f"controller_em search: boundary {best[3]} moved {best[4]:+d} frames, objective {current:.1f}")
     return starts, scores
 
 
