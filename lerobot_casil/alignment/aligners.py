@@ -76,12 +76,17 @@ def hmm_align(
         mean = sums / counts[:, None]
         var = np.maximum(sq / counts[:, None] - mean**2, var_floor)
         scores = [_gaussian_scores(x, mean, var) for x in feats]
-        new_starts = [monotonic_align(sc) for sc in scores]
-        converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
-        starts = new_starts
+        starts, converged = _resegment(starts, scores)
         if converged:
             break
     return starts, scores
+
+
+def _resegment(starts, scores) -> tuple[list[np.ndarray], bool]:
+    """Viterbi EM's segmentation step: every episode's best segmentation under `scores`, and whether none
+    changed (EM has converged)."""
+    new_starts = [monotonic_align(sc) for sc in scores]
+    return new_starts, all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
 
 
 def event_features(
@@ -266,9 +271,7 @@ class _ControllerModel:
                 if given is not None:
                     event_scores = _event_scores(self.events, starts, self.num_skills, given)
                     scores = [sc + self.event_weight * ev for sc, ev in zip(scores, event_scores, strict=True)]
-                new_starts = [monotonic_align(sc) for sc in scores]
-                converged = all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))
-                starts = new_starts
+                starts, converged = _resegment(starts, scores)
                 if converged:
                     break
         return starts, scores
