@@ -142,7 +142,7 @@ def controller_em_align(
     max_iters: int = 30,
     ridge: float = 0.1,
     init_starts: list[np.ndarray] | None = None,
-    var_floor: float = 0.03,
+    var_floor: float = 0.05,
     event_columns: tuple[int, int] | None = None,
     event_weight: float = 20.0,
     random_features: int = 128,
@@ -161,7 +161,10 @@ def controller_em_align(
     floor a skill that covers a few frames fits them almost exactly and claims a large likelihood, which pulls
     boundaries towards short, over-fitted segments; 0.03 (a residual std of 0.17 action std) raised per-frame
     accuracy on fetch from 94.5-97.1 % to 96.6-98.9 % and on kitchen from 56-61 % to 68-72 % (20/50/100
-    demos) against 1e-3, and left maze unchanged (`examples/alignment_report.py`).
+    demos) against 1e-3, and left maze unchanged (`examples/alignment_report.py`). With the event term and the
+    boundary search, 0.05 (residual std 0.22) took kitchen at 20 demos from 91.4 to 96.8 % (the light switch's
+    boundary, 14 frames late, was right) and left 50/100 demos within 0.1 points, for 0.3-1.2 points on fetch
+    (98.2 / 98.7 / 98.7 -> 97.9 / 97.5 / 98.1 %); 0.1 cost fetch 1.5-2 points; maze is unchanged by either.
     `event_columns`: (start, stop) of the environment-state columns in `episodes`; adds the event term of
     `event_features` / `_event_scores` with weight `event_weight` (per unit of normalised object motion;
     an object's whole motion in one episode is one unit). On kitchen it raised per-frame accuracy from
