@@ -164,7 +164,8 @@ def controller_em_align(
     demos) against 1e-3, and left maze unchanged (`examples/alignment_report.py`). With the event term and the
     boundary search, 0.05 (residual std 0.22) took kitchen at 20 demos from 91.4 to 96.8 % (the light switch's
     boundary, 14 frames late, was right) and left 50/100 demos within 0.1 points, for 0.3-1.2 points on fetch
-    (98.2 / 98.7 / 98.7 -> 97.9 / 97.5 / 98.1 %); 0.1 cost fetch 1.5-2 points; maze is unchanged by either.
+    (98.2 / 98.7 / 98.7 -> 97.9 / 97.5 / 98.1 %); 0.1 cost fetch 1.5-2 points and left maze unchanged (a
+    one-off script, not the report).
     `event_columns`: (start, stop) of the environment-state columns in `episodes`; adds the event term of
     `event_features` / `_event_scores` with weight `event_weight` (per unit of normalised object motion;
     an object's whole motion in one episode is one unit). On kitchen it raised per-frame accuracy from
@@ -184,7 +185,8 @@ def controller_em_align(
     likelihood alone prefers wrong segmentations (a prototype with shifts of up to 24 frames took fetch from
     98.7 to 80.8 % and maze from 85.8 to 69.4 % at 50 demos, even scored on held-out episodes). With it, kitchen
     went from 83.9 / 86.2 / 86.3 % to 91.4 / 96.8 / 96.7 % per-frame accuracy (20/50/100 demos; boundary error
-    2.85 / 1.07 / 1.10 % of the episode) and its alignment from a few seconds to 17 / 43 / 86 s.
+    2.85 / 1.07 / 1.10 % of the episode; variance floor 0.03) and its alignment from a few seconds to 17 / 43 /
+    86 s (48 / 47 / 91 s at the current floor, 0.05).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
