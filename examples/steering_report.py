@@ -5,7 +5,7 @@ showed? For each commanded order, `casil-rollout --skill-order ...` on the same 
 
 Orders (positions in the kitchen prior: 0 microwave, 1 kettle, 2 light switch, 3 slide cabinet): the
 generator's own choice, the demos' order commanded, the kettle first (1 0 2 3), the light switch before the
-kettle (0 2 1 3), the light first (2 0 1 3) and reversed (3 2 1 0); the table says which of them the
+kettle (0 2 1 3), the light first (2 0 1 3), the cabinet first (3 0 1 2) and reversed (3 2 1 0); the table says which of them the
 checkpoint's demos show (a dataset from `casil-collect --orders` shows several). Per order: success (all four subtasks, in any order), mean subtasks
 completed, and mean number of subtasks completed first and in the commanded order. Writes
 `<out>/steering.json` and `<out>/steering.md`; each order's rollouts (JSON; videos with `--videos`) are in
@@ -20,7 +20,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ORDERS = {"generator": [], "demo order": [0, 1, 2, 3], "kettle first": [1, 0, 2, 3],
-          "light before kettle": [0, 2, 1, 3], "light first": [2, 0, 1, 3], "reversed": [3, 2, 1, 0]}
+          "light before kettle": [0, 2, 1, 3], "light first": [2, 0, 1, 3], "cabinet first": [3, 0, 1, 2],
+          "reversed": [3, 2, 1, 0]}
 
 
 def trained_orders(policy_path: Path) -> list[list[int]]:

@@ -126,6 +126,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-video", action="store_true", help="write the JSON files only")
     p.add_argument("--video-size", type=int, default=256, help="rendered frame size for state-only policies")
     p.add_argument("--episode-length", type=int, default=None, help="the env's step limit (default: the env's own)")
+    p.add_argument("--termination-threshold", type=float, default=None,
+                   help="end a skill when the low level predicts fewer steps left than this (default: the "
+                        "checkpoint's termination_threshold)")
     args = p.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -139,8 +142,12 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("casil-rollout: --episodes must be >= 1")
     if args.episode_length is not None and args.episode_length < 1:
         raise SystemExit("casil-rollout: --episode-length must be >= 1")
+    if args.termination_threshold is not None and args.termination_threshold < 0:
+        raise SystemExit("casil-rollout: --termination-threshold must be >= 0")
     policy, pre, post = load_policy(args.policy_path)
     policy.eval()
+    if args.termination_threshold is not None:
+        policy.config.termination_threshold = args.termination_threshold
     image_keys = list(policy.config.image_features)
     env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
         obs_type="pixels_agent_pos" if image_keys else "state",
@@ -182,6 +189,7 @@ def main(argv: list[str] | None = None) -> None:
     summary = {
         "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
+        "termination_threshold": policy.config.termination_threshold,
         "success_rate": float(np.mean([r["success"] for r in records])),
     }
     if records[0]["subtasks_completed"] is not None:  # kitchen and maze count subtasks; fetch does not

@@ -357,6 +357,8 @@ CASES = {
     "config_history_length_zero": (config_bad(history_length=0), ValueError, "history_length must be >= 1"),
     "config_negative_cognition_weight": (config_bad(cognition_weight=-1.0), ValueError, "cognition_weight"),
     "config_chain_dropout_one": (config_bad(chain_dropout=1.0), ValueError, "chain_dropout must be in"),
+    "config_negative_termination_overshoot": (config_bad(termination_overshoot=-1), ValueError,
+                                              "termination_overshoot must be >= 0"),
     "config_heads_do_not_divide_width": (config_bad(dim_model=130), ValueError, "divisible by n_heads"),
     "config_unknown_action_loss": (config_bad(action_loss="huber"), ValueError, "action_loss must be"),
     "config_unknown_vision_backbone": (config_bad(vision_backbone="vit"), ValueError, "vision_backbone must be"),

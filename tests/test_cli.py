@@ -58,7 +58,7 @@ def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
     weights, optimizer, scheduler and data order all come back from the checkpoint.
 
     Two deviations of LeRobot 0.6.1's loop (not of the policy) are kept out, and documented in the README:
-    dropout is off, because the loop restores the global RNG *before* the DataLoader iterator draws its base
+    dropout (and every other random per-sample choice) is off, because the loop restores the global RNG *before* the DataLoader iterator draws its base
     seed from it, so a resumed run's random stream is one draw ahead (dropout masks differ; weights then differ
     ~1e-3 after a few steps); and the stop is inside the first epoch, because in a later epoch accelerate's
     DataLoaderShard.__iter__ calls set_epoch(0), overriding the epoch LeRobot restored, so the rest of that
@@ -66,7 +66,9 @@ def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
     from safetensors.torch import load_file
 
     whole = tmp_path / "whole"
-    deterministic = ["--policy.dropout=0", "--policy.chain_dropout=0", "--save_freq=5"]
+    # Every random per-sample choice of training off (dropout, chain dropout, the termination overshoot's pick).
+    deterministic = ["--policy.dropout=0", "--policy.chain_dropout=0", "--policy.termination_overshoot=0",
+                     "--save_freq=5"]
     run([str(BIN / "lerobot-train"), f"--output_dir={whole}", "--steps=10", *train_args(fetch_dataset), *deterministic])
     # The interrupted run: the same folder as it was after step 5 (its last checkpoint 000005).
     resumed = tmp_path / "resumed"

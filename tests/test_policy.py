@@ -233,3 +233,38 @@ def test_run_time_tables_are_cached_until_the_weights_change(trained):
         policy.load_state_dict(original)
     with torch.no_grad():
         torch.testing.assert_close(policy._run_time_tables()[0], emb)
+
+
+def _remaining_just_past_skill_ends(policy, meta, root) -> float:
+    """Mean remaining steps the low level predicts on demo frames 1-4 past a skill's end, conditioned on that
+    (ended) skill: what decides, at run time, whether a skill that missed its exact end state still ends."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    ds = LeRobotDataset("local/casil_fetch", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+    into = policy._frame_frame - policy._frame_start
+    picked = ((policy._frame_pos > 0) & (into >= 1) & (into <= 4)).nonzero().squeeze(1)
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    batch = pre(torch.utils.data.default_collate([ds[int(i)] for i in picked]))
+    policy.eval()
+    with torch.no_grad():
+        p = policy._cognition_pass(batch)
+        index = batch["index"].long().view(-1)
+        option_vec, _, _, valid, steps = policy._overshoot(batch, index, p.frames, p.option_emb[p.option], p.option_emb,
+                                                           p.start, p.end, p.valid, p.steps, share=1.0)
+        _, log_remaining = policy.low_level(option_vec, policy.goal_text_emb[p.task], p.tokens, valid, steps)
+    return float(torch.expm1(log_remaining[:, -1]).mean())
+
+
+def test_termination_overshoot_teaches_a_skill_to_end_just_past_its_end(trained, fetch_dataset):
+    """Trained with termination_overshoot (the default), the low level of a skill predicts about 0 steps left
+    just past that skill's end, so the skill ends at run time; trained without, it predicts more steps left."""
+    policy, meta, _ = trained
+    assert policy.config.termination_overshoot > 0
+    without, _ = make_casil(fetch_dataset, termination_overshoot=0)
+    train_steps(without, meta, fetch_dataset, steps=150)
+    with_overshoot = _remaining_just_past_skill_ends(policy, meta, fetch_dataset)
+    without_overshoot = _remaining_just_past_skill_ends(without, meta, fetch_dataset)
+    assert with_overshoot < policy.config.termination_threshold * 2, (with_overshoot, without_overshoot)
+    assert without_overshoot > 2 * with_overshoot, (with_overshoot, without_overshoot)

@@ -122,3 +122,19 @@ def test_steering_report_marks_the_orders_the_demos_show(tmp_path, monkeypatch):
     assert {name for name, r in rows.items() if r["in_demos"]} == {"generator", "demo order", "kettle first"}
     assert all(r["episodes"] == 1 and r["subtask_counts"] == {} for r in rows.values())  # 5 steps: nothing done
     assert "| light first | [2, 0, 1, 3] | no |" in (tmp_path / "out" / "steering.md").read_text()
+
+
+def test_rollout_termination_threshold_overrides_the_checkpoints(checkpoint, tmp_path):
+    """A threshold above any predicted remaining duration ends every skill after one step: the K skills of
+    the chain then start at steps 0, 1, ..., K-1, and the last one runs to the episode's end."""
+    path, priors = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "1", "--out", str(tmp_path),
+                   "--no-video", "--termination-threshold", "1e9"])
+    record = json.loads((tmp_path / "episode_0_skills.json").read_text())
+    assert [s["step"] for s in record["switches"]] == list(range(len(priors)))
+    assert [s["chain_position"] for s in record["switches"]] == list(range(len(priors)))
+    assert record["steps"] > len(priors)
+    assert json.loads((tmp_path / "summary.json").read_text())["termination_threshold"] == 1e9
+    with pytest.raises(SystemExit, match="--termination-threshold must be >= 0"):
+        casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"),
+                       "--termination-threshold", "-1"])

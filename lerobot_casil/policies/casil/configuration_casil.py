@@ -48,11 +48,17 @@ class CasILConfig(CommonPolicyConfig):
             loss and accuracy are still reported.
         termination_weight: Weight of the remaining-duration regression (low level) and the skill-duration
             regression (cognition generator), both needed at run time to end skills.
+        termination_overshoot: Frames past each skill's end on which the low level also learns that skill's
+            termination ("0 steps left"): half the samples in the first this-many frames of a skill are
+            conditioned on the previous skill instead, so a skill at run time still ends when it slightly
+            misses its end state. 0: off (the low level sees only the frames inside each skill).
         chain_dropout: Probability, per training sample, of hiding the option chain from the generator, so it
             also learns to recognise the skill from the observations and the goal.
         gumbel_temperature: Temperature of the straight-through Gumbel-softmax (w/o-cognition mode).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
-            remaining steps.
+            remaining steps. In steps, so keep it well under the shortest skill: on kitchen 3 ends skills
+            better than 0.5, but on fetch (skills of ~12 steps) it ends them too early (README, "Ending a
+            skill").
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
@@ -85,6 +91,7 @@ class CasILConfig(CommonPolicyConfig):
     # Losses.
     cognition_weight: float = 1.0
     termination_weight: float = 0.1
+    termination_overshoot: int = 8
     chain_dropout: float = 0.2
     gumbel_temperature: float = 1.0
 
@@ -99,6 +106,8 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"aligner must be one of {ALIGNERS}, got {self.aligner!r}")
         if self.cognition_weight < 0:
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
+        if self.termination_overshoot < 0:
+            raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
         if not 0.0 <= self.chain_dropout < 1.0:
             raise ValueError(f"chain_dropout must be in [0, 1), got {self.chain_dropout}")
         for task, skills in self.task_priors.items():

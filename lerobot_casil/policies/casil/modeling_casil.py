@@ -408,12 +408,19 @@ class CasILPolicy(PreTrainedPolicy):
             # "w/o Cognition": the option is latent, sampled straight-through so the action loss trains F.
             onehot = F.gumbel_softmax(logits, tau=cfg.gumbel_temperature, hard=True)
             option_vec = onehot @ option_emb
-        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[task], tokens, valid, steps)
+        ll_start, ll_end, ll_valid, ll_steps = start, end, valid, steps
+        if self.training and cfg.termination_overshoot > 0:
+            option_vec, ll_start, ll_end, ll_valid, ll_steps = self._overshoot(
+                batch, batch["index"].long().view(-1), frames, option_vec, option_emb, start, end, valid, steps
+            )
+        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[task], tokens, ll_valid, ll_steps)
 
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
-        action_loss = masked_action_loss(actions, target, valid, cfg.action_loss)
-        remaining = torch.log1p((end[:, None] - 1 - frames).clamp(min=0).float())
-        remaining_loss = (((log_remaining - remaining) ** 2) * valid.float()).sum() / valid.float().sum().clamp(min=1.0)
+        # Actions are learnt only on the frames of the skill the low level is conditioned on.
+        action_loss = masked_action_loss(actions, target, ll_valid & (frames < ll_end[:, None]), cfg.action_loss)
+        remaining = torch.log1p((ll_end[:, None] - 1 - frames).clamp(min=0).float())  # 0 on and past the last frame
+        remaining_loss = (((log_remaining - remaining) ** 2) * ll_valid.float()).sum() / ll_valid.float().sum().clamp(
+            min=1.0)
 
         loss = action_loss + cfg.termination_weight * (remaining_loss + duration_loss)
         if cfg.cognition_weight > 0:
@@ -426,6 +433,33 @@ class CasILPolicy(PreTrainedPolicy):
             "remaining_loss": remaining_loss.item(),
             "duration_loss": duration_loss.item(),
         }
+
+    def _overshoot(self, batch, index, frames, option_vec, option_emb, start, end, valid, steps, share=0.5):
+        """Low-level conditioning with termination targets past a skill's end.
+
+        At run time a skill runs until the low level predicts (almost) no steps left. In the states just past
+        its end (which the demos label with the next skill) the low level was never trained, so there its
+        remaining-steps prediction is arbitrary, and a skill that misses its end wanders until the
+        `max_duration_factor` safety net. So, for a `share` of the samples whose frame lies within the first
+        `termination_overshoot` frames of a skill after the first, the low level is conditioned on the
+        *previous* skill instead, over a window that runs from that skill's start past its end: it learns "0
+        steps left" on the frames past the end (and that skill's actions on the frames before it).
+        Returns (option vectors, start, end, valid, in-skill steps) for the low level.
+        """
+        cfg = self.config
+        b = index.shape[0]
+        into_skill = frames[:, -1] - start  # frames since the current skill started
+        pick = (self._frame_pos[index] > 0) & (into_skill < cfg.termination_overshoot)
+        pick &= torch.rand(b, device=index.device) < share
+        if not bool(pick.any()):
+            return option_vec, start, end, valid, steps
+        prev = (index - into_skill - 1).clamp(min=0)  # the previous skill's last frame (same episode where picked)
+        ll_start = torch.where(pick, self._frame_start[prev], start)
+        ll_end = torch.where(pick, start, end)
+        option_vec = torch.where(pick[:, None], option_emb[self._frame_option[prev]], option_vec)
+        ll_valid = (frames >= ll_start[:, None]) & window_validity(batch, b, cfg.history_length, index.device)
+        ll_steps = (frames - ll_start[:, None]).clamp(0, cfg.max_skill_steps - 1)
+        return option_vec, ll_start, ll_end, ll_valid, ll_steps
 
     # ------------------------------------------------------------------ inference
     def reset(self):
