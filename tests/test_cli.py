@@ -58,8 +58,8 @@ def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
     weights, optimizer, scheduler and data order all come back from the checkpoint.
 
     Two deviations of LeRobot 0.6.1's loop (not of the policy) are kept out, and documented in the README:
-    dropout (and every other random per-sample choice) is off, because the loop restores the global RNG *before* the DataLoader iterator draws its base
-    seed from it, so a resumed run's random stream is one draw ahead (dropout masks differ; weights then differ
+    dropout (and every other random per-sample choice) is off, because the loop restores the global RNG
+    *before* the DataLoader iterator draws its base seed from it, so a resumed run's random stream is one draw ahead (dropout masks differ; weights then differ
     ~1e-3 after a few steps); and the stop is inside the first epoch, because in a later epoch accelerate's
     DataLoaderShard.__iter__ calls set_epoch(0), overriding the epoch LeRobot restored, so the rest of that
     epoch replays epoch 0's sample order."""

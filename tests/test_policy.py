@@ -250,9 +250,7 @@ def _remaining_just_past_skill_ends(policy, meta, root) -> float:
     policy.eval()
     with torch.no_grad():
         p = policy._cognition_pass(batch)
-        index = batch["index"].long().view(-1)
-        option_vec, _, _, valid, steps = policy._overshoot(batch, index, p.frames, p.option_emb[p.option], p.option_emb,
-                                                           p.start, p.end, p.valid, p.steps, share=1.0)
+        option_vec, _, valid, steps = policy._overshoot(p, p.option_emb[p.option], share=1.0)
         _, log_remaining = policy.low_level(option_vec, policy.goal_text_emb[p.task], p.tokens, valid, steps)
     return float(torch.expm1(log_remaining[:, -1]).mean())
 

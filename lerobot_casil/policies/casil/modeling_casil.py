@@ -145,11 +145,13 @@ class SkillPolicy(nn.Module):
 class _CognitionPass(NamedTuple):
     """A training batch's aligned targets, skill-local windows and the cognition generator's output."""
 
+    index: Tensor  # (B,) dataset index of each sample's frame
     option: Tensor  # (B,) aligned option of each frame
     task: Tensor  # (B,) task id
     start: Tensor  # (B,) first frame of the frame's skill
     end: Tensor  # (B,) one past its last frame
     frames: Tensor  # (B, W) frame index of each window slot
+    in_window: Tensor  # (B, W) bool: slot is a real frame of the episode (not LeRobot's padding)
     valid: Tensor  # (B, W) bool: slot is a real frame of the current skill
     steps: Tensor  # (B, W) step index inside the skill
     tokens: Tensor  # (B, W, d) encoded observations
@@ -375,8 +377,8 @@ class CasILPolicy(PreTrainedPolicy):
 
         # Window of the last W frames; keep only those inside the current skill.
         frames = frame[:, None] + self.window_offsets  # (B, W) frame_index of each window slot
-        valid = (frames >= start[:, None]) & window_validity(batch, b, cfg.history_length, index.device)
-        steps = (frames - start[:, None]).clamp(0, cfg.max_skill_steps - 1)
+        in_window = window_validity(batch, b, cfg.history_length, index.device)
+        valid, steps = self._skill_window(frames, start, in_window)
         tokens = self.obs_encoder(observation_inputs(batch), (b, cfg.history_length))
 
         option_emb = self.option_embeddings()
@@ -384,7 +386,14 @@ class CasILPolicy(PreTrainedPolicy):
         if chain_dropout > 0:
             chain_len = torch.where(torch.rand(b, device=pos.device) < chain_dropout, 0, pos)
         logits, log_duration = self._cognition(task, tokens, valid, steps, chain_len, option_emb)
-        return _CognitionPass(option, task, start, end, frames, valid, steps, tokens, option_emb, logits, log_duration)
+        return _CognitionPass(index, option, task, start, end, frames, in_window, valid, steps, tokens, option_emb,
+                              logits, log_duration)
+
+    def _skill_window(self, frames: Tensor, start: Tensor, in_window: Tensor) -> tuple[Tensor, Tensor]:
+        """(valid, in-skill step) of each window slot for a skill starting at frame `start` (B,): a slot is
+        valid if it is a real frame at or after the start."""
+        valid = (frames >= start[:, None]) & in_window
+        return valid, (frames - start[:, None]).clamp(0, self.config.max_skill_steps - 1)
 
     @torch.no_grad()
     def cognition_predictions(self, batch: dict[str, Tensor], hide_chain: bool = False) -> tuple[Tensor, Tensor]:
@@ -408,11 +417,9 @@ class CasILPolicy(PreTrainedPolicy):
             # "w/o Cognition": the option is latent, sampled straight-through so the action loss trains F.
             onehot = F.gumbel_softmax(logits, tau=cfg.gumbel_temperature, hard=True)
             option_vec = onehot @ option_emb
-        ll_start, ll_end, ll_valid, ll_steps = start, end, valid, steps
+        ll_end, ll_valid, ll_steps = end, valid, steps
         if self.training and cfg.termination_overshoot > 0:
-            option_vec, ll_start, ll_end, ll_valid, ll_steps = self._overshoot(
-                batch, batch["index"].long().view(-1), frames, option_vec, option_emb, start, end, valid, steps
-            )
+            option_vec, ll_end, ll_valid, ll_steps = self._overshoot(p, option_vec)
         actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[task], tokens, ll_valid, ll_steps)
 
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
@@ -434,7 +441,7 @@ class CasILPolicy(PreTrainedPolicy):
             "duration_loss": duration_loss.item(),
         }
 
-    def _overshoot(self, batch, index, frames, option_vec, option_emb, start, end, valid, steps, share=0.5):
+    def _overshoot(self, p: _CognitionPass, option_vec: Tensor, share: float = 0.5):
         """Low-level conditioning with termination targets past a skill's end.
 
         At run time a skill runs until the low level predicts (almost) no steps left. In the states just past
@@ -444,22 +451,17 @@ class CasILPolicy(PreTrainedPolicy):
         `termination_overshoot` frames of a skill after the first, the low level is conditioned on the
         *previous* skill instead, over a window that runs from that skill's start past its end: it learns "0
         steps left" on the frames past the end (and that skill's actions on the frames before it).
-        Returns (option vectors, start, end, valid, in-skill steps) for the low level.
+        Returns (option vectors, skill end, valid, in-skill steps) for the low level.
         """
-        cfg = self.config
-        b = index.shape[0]
-        into_skill = frames[:, -1] - start  # frames since the current skill started
-        pick = (self._frame_pos[index] > 0) & (into_skill < cfg.termination_overshoot)
-        pick &= torch.rand(b, device=index.device) < share
+        into_skill = p.frames[:, -1] - p.start  # frames since the current skill started
+        pick = (self._frame_pos[p.index] > 0) & (into_skill < self.config.termination_overshoot)
+        pick &= torch.rand(into_skill.shape[0], device=into_skill.device) < share
         if not bool(pick.any()):
-            return option_vec, start, end, valid, steps
-        prev = (index - into_skill - 1).clamp(min=0)  # the previous skill's last frame (same episode where picked)
-        ll_start = torch.where(pick, self._frame_start[prev], start)
-        ll_end = torch.where(pick, start, end)
-        option_vec = torch.where(pick[:, None], option_emb[self._frame_option[prev]], option_vec)
-        ll_valid = (frames >= ll_start[:, None]) & window_validity(batch, b, cfg.history_length, index.device)
-        ll_steps = (frames - ll_start[:, None]).clamp(0, cfg.max_skill_steps - 1)
-        return option_vec, ll_start, ll_end, ll_valid, ll_steps
+            return option_vec, p.end, p.valid, p.steps
+        prev = (p.index - into_skill - 1).clamp(min=0)  # the previous skill's last frame (same episode where picked)
+        option_vec = torch.where(pick[:, None], p.option_emb[self._frame_option[prev]], option_vec)
+        valid, steps = self._skill_window(p.frames, torch.where(pick, self._frame_start[prev], p.start), p.in_window)
+        return option_vec, torch.where(pick, p.start, p.end), valid, steps
 
     # ------------------------------------------------------------------ inference
     def reset(self):
