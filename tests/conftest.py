@@ -26,6 +26,16 @@ def fetch_dataset(tmp_path_factory) -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def maze_dataset(tmp_path_factory) -> Path:
+    """16 successful maze-tour expert episodes (state only) with their prior file and phase file."""
+    from lerobot_casil.collect import collect
+
+    root = tmp_path_factory.mktemp("data") / "casil_maze"
+    collect("maze", 16, root, "local/casil_maze", seed=0, progress=False)
+    return root
+
+
 def make_any(policy_type: str, root, **overrides):
     """A fresh policy of `policy_type` for the dataset at `root`, built the way lerobot-train builds it."""
     from lerobot.configs import PreTrainedConfig

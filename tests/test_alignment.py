@@ -162,8 +162,56 @@ def test_random_features_let_controllers_be_nonlinear(seed):
         a = np.where(np.arange(T) < b, 1.0, -1.0) * ((s**2).sum(1) - 2.0) + 0.1 * rng.normal(size=T)
         episodes.append(np.concatenate([s, a[:, None]], axis=1))
         bounds.append(b)
-    nonlinear, _ = controller_em_align(episodes, 2, action_dim=1)
-    linear, _ = controller_em_align(episodes, 2, action_dim=1, random_features=0)
+    # neighbours=0: the nearest-neighbour refinement would also fix the linear controllers' segmentation here
+    nonlinear, _ = controller_em_align(episodes, 2, action_dim=1, neighbours=0)
+    linear, _ = controller_em_align(episodes, 2, action_dim=1, random_features=0, neighbours=0)
     error = lambda starts: np.mean([abs(int(st[1]) - b) for st, b in zip(starts, bounds, strict=True)])  # noqa: E731
     assert error(nonlinear) <= 0.5
     assert error(linear) > 5
+
+
+def test_neighbour_controllers_never_use_a_frame_to_predict_itself():
+    """With actions that are pure noise, a 1-nearest-neighbour controller that could see the frame itself would
+    predict it exactly (error 0); cross-fitted on the other half of the episodes, its error is that of two
+    independent unit normals (about 2)."""
+    from lerobot_casil.alignment.aligners import _NeighbourModel
+
+    rng = np.random.default_rng(0)
+    inputs = [rng.normal(size=(50, 3)) for _ in range(6)]
+    actions = [rng.normal(size=(50, 2)) for _ in range(6)]
+    model = _NeighbourModel(inputs, actions, num_skills=2, neighbours=1, var_floor=0.05)
+    starts = [np.array([0, 25])] * 6
+    assert 1.5 < model.held_out_error(starts) < 2.5
+
+
+def test_neighbour_refinement_stays_off_where_linear_controllers_predict_better(monkeypatch):
+    import lerobot_casil.alignment.aligners as aligners
+
+    monkeypatch.setattr(aligners._NeighbourModel, "viterbi_em", lambda *a, **k: pytest.fail("refinement ran"))
+    episodes, bounds = _object_episodes(0)  # linear controllers plus noise: the linear model is the right one
+    starts, _ = controller_em_align(episodes, 2, action_dim=2)
+    assert len(starts) == len(bounds)
+
+
+def test_neighbour_refinement_finds_the_maze_legs(maze_dataset):
+    """On maze the legs' forces are saturated steering towards the next cell, which no smooth controller
+    fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not."""
+    from lerobot_casil.alignment import load_episode_arrays
+    from lerobot_casil.annotate import true_starts
+
+    meta, _ = _meta(maze_dataset)
+    eps = load_episode_arrays(maze_dataset, meta.features)
+    phases = json.loads((maze_dataset / "expert_phases.json").read_text())
+    frames = [eps[e]["frames"] for e in sorted(eps)]
+    truth = [true_starts(phases[str(e)], 4) for e in sorted(eps)]
+    kwargs = dict(action_dim=eps[0]["action_dim"], event_columns=eps[0]["env_columns"])
+
+    def accuracy(starts):
+        pairs = zip(starts, truth, frames, strict=True)
+        right = [starts_to_labels(s, len(f)) == starts_to_labels(t, len(f)) for s, t, f in pairs]
+        return np.mean(np.concatenate(right))
+
+    refined, _ = controller_em_align(frames, 4, **kwargs)
+    linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
+    assert accuracy(refined) > 0.9
+    assert accuracy(refined) > accuracy(linear) + 0.04

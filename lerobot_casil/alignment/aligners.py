@@ -16,6 +16,9 @@ skills. They differ only in how they score frames against skills; the monotonic 
   `event_features`): skills named by humans are goal-directed ("Open the microwave."), so all the motion of
   an object that is otherwise still belongs to one skill, and EM learns which. Where such object motion can
   anchor every boundary, a search over whole-dataset boundary shifts follows EM (`_boundary_search`).
+  Elsewhere, if nearest-neighbour controllers (`_NeighbourModel`) predict held-out actions better than the
+  linear ones, EM and the same search continue under them (`_neighbour_refinement`; maze's saturated,
+  cell-by-cell steering is such a case).
 - ``hmm``: A left-to-right hidden Markov model with one diagonal-Gaussian emission per
   skill over standardised state/action features, shared across all demos of a task, fitted by Viterbi EM
   (hard EM / segmental k-means): segment with the DP, refit each skill's Gaussian on its frames, repeat. It
@@ -148,6 +151,7 @@ def controller_em_align(
     random_features: int = 128,
     feature_bandwidth: float = 2.0,
     search: bool | None = None,
+    neighbours: int = 5,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -180,13 +184,24 @@ def controller_em_align(
     +-0.3 points and kitchen at 50/100 demos within 0.1, and cost kitchen 2 points at 20 demos (86.1 -> 83.9).
     256 features, or bandwidth 3, were less even (fetch 94-95 % at some sizes).
     `search`: after EM, look for better segmentations by shifting one boundary in every episode at once (see
-    `_boundary_search`). None (default): only when the task has at least K event dims, so object motion can
-    anchor every boundary. Without that evidence the search makes things worse, because the controllers'
-    likelihood alone prefers wrong segmentations (a prototype with shifts of up to 24 frames took fetch from
-    98.7 to 80.8 % and maze from 85.8 to 69.4 % at 50 demos, even scored on held-out episodes). With it, kitchen
-    went from 83.9 / 86.2 / 86.3 % to 91.4 / 96.8 / 96.7 % per-frame accuracy (20/50/100 demos; boundary error
-    2.85 / 1.07 / 1.10 % of the episode; variance floor 0.03) and its alignment from a few seconds to 17 / 43 /
-    86 s (48 / 47 / 91 s at the current floor, 0.05).
+    `_boundary_search`; False: no search of any kind, EM's result). None (default): only when the task has at least
+    K event dims, so object motion can anchor every boundary. Without that evidence the search makes things worse,
+    because the controllers' likelihood alone prefers wrong segmentations (a prototype with shifts of up to 24
+    frames took fetch from 98.7 to 80.8 % and maze from 85.8 to 69.4 % at 50 demos, even scored on held-out
+    episodes). With it, kitchen went from 83.9 / 86.2 / 86.3 % to 91.4 / 96.8 / 96.7 % per-frame accuracy (20/50/100
+    demos; boundary error 2.85 / 1.07 / 1.10 % of the episode; variance floor 0.03) and its alignment from a few
+    seconds to 17 / 43 / 86 s (48 / 47 / 91 s at the current floor, 0.05).
+    `neighbours`: where the automatic choice (`search=None`) does not run the search above, try nearest-neighbour
+    controllers with this many neighbours (`_NeighbourModel`; 0: never). If one of them (on the robot state alone,
+    or on the whole observation) predicts held-out actions better than the linear controllers at EM's segmentation,
+    EM and the boundary search continue under it. Maze's actions are a piecewise function of the ball's cell
+    (saturated forces towards the next cell on the path), which no smooth map fits: at EM's segmentation the
+    held-out action error is 0.59 (linear controllers with random features) against 0.06 (5 neighbours on the robot
+    state), and under that model the true segmentation scores far higher than EM's (held-out log-likelihood 36170
+    against 15792, 50 demos; a one-off script). EM alone never leaves equal segments there (skill 0, 53 frames, is
+    given 82, and its controller learns the extra frames), the search moves the boundaries: maze went from 85.8 to
+    97.3 % (50 demos). On fetch the linear controllers predict better (0.075 against 0.18), so nothing runs; on
+    kitchen the event search runs instead (the neighbour search, tried there, took it from 96.8 to 92.1 %).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -206,11 +221,52 @@ def controller_em_align(
     )
     starts = init_starts if init_starts is not None else [uniform_starts(len(x), num_skills) for x in episodes]
     starts, scores = model.viterbi_em(starts, max_iters)
-    if search is None:
+    automatic = search is None
+    if automatic:
         search = model.events is not None and model.events[0].shape[1] >= num_skills
     if search:
-        starts, scores = _boundary_search(model, starts, scores)
+        return _boundary_search(model, starts, scores)
+    if automatic and neighbours > 0 and len(episodes) >= 4:
+        refined = _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_columns)
+        if refined is not None:
+            return refined
     return starts, scores
+
+
+MAX_NEIGHBOUR_DIMS = 16  # inputs with more columns are not tried by _neighbour_refinement
+
+
+def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_columns):
+    """EM and the boundary search under nearest-neighbour controllers, if they predict held-out actions better
+    than `model`'s linear ones at `starts`; else None. Inputs tried: the robot state alone (the columns before
+    the environment state) and the whole observation (the environment state can be irrelevant and only dilute
+    the distances, like maze's landmarks, or essential, like fetch's block), each if it has at most
+    MAX_NEIGHBOUR_DIMS columns."""
+    action_dim = model.act[0].shape[1]
+    observed = [x[:, :-action_dim] for x in episodes]
+    inputs = {"observation": observed}
+    if event_columns is not None and event_columns[0] > 0:
+        inputs["robot state"] = [o[:, : event_columns[0]] for o in observed]
+    # Nearest neighbours mean little in many dimensions, and k-d trees then degrade to brute force.
+    inputs = {name: x for name, x in inputs.items() if x[0].shape[1] <= MAX_NEIGHBOUR_DIMS}
+    if not inputs:
+        return None
+    linear_error = model.held_out_error(starts)
+    best, best_error, best_name = None, linear_error, None
+    for name, columns in inputs.items():
+        candidate = _NeighbourModel(columns, model.act, model.num_skills, neighbours, var_floor)
+        error = candidate.held_out_error(starts)
+        if error < best_error:
+            best, best_error, best_name = candidate, error, name
+    if best is None:
+        return None
+    logger.info(
+        f"controller_em: {neighbours}-nearest-neighbour controllers on the {best_name} predict held-out actions "
+        f"better than linear ones (squared error {best_error:.3f} vs {linear_error:.3f}); refining with them"
+    )
+    starts, scores = best.viterbi_em(starts, 30)
+    starts, scores = _boundary_search(best, starts, scores)
+    return best.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
 
 
 class _ControllerModel:
@@ -281,17 +337,24 @@ class _ControllerModel:
                     break
         return starts, scores
 
+    def held_out_error(self, starts) -> float:
+        """Mean squared error (standardised action units) of each frame's action predicted by its skill's
+        controller fitted on the other half of the episodes."""
+        errors = []
+        for train, test in _halves(len(self.obs)):
+            controllers = self.fit(starts, train)
+            for i in test:
+                w = np.stack([c[0] for c in controllers])[starts_to_labels(starts[i], len(self.obs[i]))]
+                errors.append(((self.act[i] - np.einsum("to,toa->ta", self.obs[i], w)) ** 2).mean(1))
+        return float(np.concatenate(errors).mean())
+
     def held_out_objective(self, starts) -> float:
         """How well a segmentation explains the demos: each frame's action log-likelihood under its skill's
         controller fitted on the *other* half of the episodes (even / odd), plus `event_weight` x its object
         motion's log p(d | k). Held out, so that flexible controllers cannot buy likelihood by over-fitting
         (in-sample, wrong kitchen segmentations at 20 demos scored higher than the truth; held out they do not)."""
         total = 0.0
-        index = np.arange(len(self.obs))
-        for fold in (0, 1):
-            train, test = index[index % 2 != fold], index[index % 2 == fold]
-            if len(train) == 0 or len(test) == 0:
-                continue
+        for train, test in _halves(len(self.obs)):
             controllers = self.fit(starts, train)
             for i, sc in zip(test, self.action_scores(controllers, test), strict=True):
                 total += sc[np.arange(len(sc)), starts_to_labels(starts[i], len(sc))].sum()
@@ -299,6 +362,80 @@ class _ControllerModel:
             for st, ev in zip(starts, _event_scores(self.events, starts, self.num_skills, "skill"), strict=True):
                 total += self.event_weight * ev[np.arange(len(ev)), starts_to_labels(st, len(ev))].sum()
         return float(total)
+
+
+def _halves(num_episodes: int):
+    """(train, test) episode indices for two-fold cross-fitting: odd -> even, even -> odd (none if < 2)."""
+    index = np.arange(num_episodes)
+    for fold in (0, 1):
+        train, test = index[index % 2 != fold], index[index % 2 == fold]
+        if len(train) and len(test):
+            yield train, test
+
+
+class _NeighbourModel:
+    """Each skill as a nearest-neighbour controller: a frame's action is predicted by the mean action of the
+    `neighbours` frames nearest to it (standardised inputs) that the segmentation gives that skill in the *other*
+    half of the episodes, with a per-skill diagonal Gaussian residual (variance at least `var_floor`). Always
+    cross-fitted: a frame is never its own neighbour, so a skill cannot claim frames just by having memorised
+    them. It has `_ControllerModel`'s search interface (`viterbi_em`, `held_out_objective`)."""
+
+    def __init__(self, inputs, act, num_skills, neighbours, var_floor):
+        allx = np.concatenate(inputs)
+        mu, sd = allx.mean(0), allx.std(0) + 1e-6
+        self.obs = [(x - mu) / sd for x in inputs]
+        self.act, self.num_skills, self.neighbours, self.var_floor = act, num_skills, neighbours, var_floor
+
+    def _residuals(self, starts) -> list[np.ndarray]:
+        """Per episode, (T_i, K, A): each frame's action minus its prediction under each skill."""
+        from scipy.spatial import cKDTree
+
+        labels = [starts_to_labels(s, len(o)) for s, o in zip(starts, self.obs, strict=True)]
+        out = [np.empty((len(o), self.num_skills, a.shape[1])) for o, a in zip(self.obs, self.act, strict=True)]
+        for train, test in _halves(len(self.obs)):
+            query = np.concatenate([self.obs[i] for i in test])
+            cuts = np.cumsum([len(self.obs[i]) for i in test])[:-1]
+            for k in range(self.num_skills):
+                x_k = np.concatenate([self.obs[i][labels[i] == k] for i in train])
+                a_k = np.concatenate([self.act[i][labels[i] == k] for i in train])
+                _, near = cKDTree(x_k).query(query, k=min(self.neighbours, len(x_k)), workers=-1)
+                predicted = a_k[near.reshape(len(query), -1)].mean(1)
+                for i, part in zip(test, np.split(predicted, cuts), strict=True):
+                    out[i][:, k] = self.act[i] - part
+        return out
+
+    def scores(self, starts) -> list[np.ndarray]:
+        """(T_i, K) log-likelihoods; each half's residual variances come from that half's own held-out
+        predictions (pooling them over both halves, tried, ended at 94.5 instead of 97.3 % on maze, 50 demos)."""
+        residuals = self._residuals(starts)
+        out: list[np.ndarray] = [np.empty(0)] * len(residuals)
+        for _, test in _halves(len(residuals)):
+            labels = [starts_to_labels(starts[i], len(residuals[i])) for i in test]
+            own = np.concatenate([residuals[i][np.arange(len(lab)), lab] for i, lab in zip(test, labels, strict=True)])
+            flat = np.concatenate(labels)
+            var = np.stack([np.maximum((own[flat == k] ** 2).mean(0), self.var_floor) for k in range(self.num_skills)])
+            for i in test:
+                out[i] = -0.5 * ((residuals[i] ** 2) / var[None] + np.log(var[None])).sum(2)
+        return out
+
+    def viterbi_em(self, starts, max_iters):
+        for _ in range(max_iters):
+            scores = self.scores(starts)
+            starts, converged = _resegment(starts, scores)
+            if converged:
+                break
+        return starts, scores
+
+    def held_out_objective(self, starts) -> float:
+        """Summed log-likelihood of every frame under its skill (all held out, see the class docstring)."""
+        pairs = zip(self.scores(starts), starts, strict=True)
+        return float(sum(sc[np.arange(len(sc)), starts_to_labels(st, len(sc))].sum() for sc, st in pairs))
+
+    def held_out_error(self, starts) -> float:
+        """Mean squared error (standardised action units) of each frame's action under its skill."""
+        pairs = zip(self._residuals(starts), starts, strict=True)
+        errors = [(r[np.arange(len(r)), starts_to_labels(st, len(r))] ** 2).mean(1) for r, st in pairs]
+        return float(np.concatenate(errors).mean())
 
 
 SHIFTS = (-0.375, -0.25, -0.125, -0.0625, 0.0625, 0.125, 0.25, 0.375)  # of the mean skill length
