@@ -193,25 +193,47 @@ def test_neighbour_refinement_stays_off_where_linear_controllers_predict_better(
     assert len(starts) == len(bounds)
 
 
-def test_neighbour_refinement_finds_the_maze_legs(maze_dataset):
-    """On maze the legs' forces are saturated steering towards the next cell, which no smooth controller
-    fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not."""
+def _maze_alignment_case(root):
     from lerobot_casil.alignment import load_episode_arrays
     from lerobot_casil.annotate import true_starts
 
-    meta, _ = _meta(maze_dataset)
-    eps = load_episode_arrays(maze_dataset, meta.features)
-    phases = json.loads((maze_dataset / "expert_phases.json").read_text())
+    meta, _ = _meta(root)
+    eps = load_episode_arrays(root, meta.features)
+    phases = json.loads((root / "expert_phases.json").read_text())
     frames = [eps[e]["frames"] for e in sorted(eps)]
     truth = [true_starts(phases[str(e)], 4) for e in sorted(eps)]
     kwargs = dict(action_dim=eps[0]["action_dim"], event_columns=eps[0]["env_columns"])
 
-    def accuracy(starts):
-        pairs = zip(starts, truth, frames, strict=True)
-        right = [starts_to_labels(s, len(f)) == starts_to_labels(t, len(f)) for s, t, f in pairs]
+    def accuracy(starts, episodes=None):
+        episodes = range(len(frames)) if episodes is None else episodes
+        right = []
+        for i in episodes:
+            right.append(starts_to_labels(starts[i], len(frames[i])) == starts_to_labels(truth[i], len(frames[i])))
         return np.mean(np.concatenate(right))
 
+    return frames, kwargs, accuracy
+
+
+def test_neighbour_refinement_finds_the_maze_legs(maze_dataset):
+    """On maze the legs' forces are saturated steering towards the next cell, which no smooth controller
+    fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not."""
+    frames, kwargs, accuracy = _maze_alignment_case(maze_dataset)
     refined, _ = controller_em_align(frames, 4, **kwargs)
     linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
     assert accuracy(refined) > 0.9
     assert accuracy(refined) > accuracy(linear) + 0.04
+
+
+def test_neighbour_search_on_a_subset_segments_the_other_episodes_as_well(maze_dataset, monkeypatch):
+    """Above MAX_SEARCH_EPISODES the search runs on an evenly spread subset and the other episodes are segmented
+    with controllers fitted on it: they come out about as right as the searched ones."""
+    import lerobot_casil.alignment.aligners as aligners
+
+    monkeypatch.setattr(aligners, "MAX_SEARCH_EPISODES", 8)
+    frames, kwargs, accuracy = _maze_alignment_case(maze_dataset)
+    starts, _ = controller_em_align(frames, 4, **kwargs)
+    searched = np.unique(np.linspace(0, len(frames) - 1, 8).round().astype(int))
+    others = np.setdiff1d(np.arange(len(frames)), searched)
+    assert len(others) == len(frames) - 8
+    assert accuracy(starts, others) > accuracy(starts, searched) - 0.05
+    assert accuracy(starts, others) > 0.8

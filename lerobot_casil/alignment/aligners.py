@@ -234,6 +234,7 @@ def controller_em_align(
 
 
 MAX_NEIGHBOUR_DIMS = 16  # inputs with more columns are not tried by _neighbour_refinement
+MAX_SEARCH_EPISODES = 50  # the neighbour search runs on at most this many episodes (see _neighbour_refinement)
 
 
 def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_columns):
@@ -257,16 +258,42 @@ def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_
         candidate = _NeighbourModel(columns, model.act, model.num_skills, neighbours, var_floor)
         error = candidate.held_out_error(starts)
         if error < best_error:
-            best, best_error, best_name = candidate, error, name
+            best, best_error, best_name, best_columns = candidate, error, name, columns
     if best is None:
         return None
     logger.info(
         f"controller_em: {neighbours}-nearest-neighbour controllers on the {best_name} predict held-out actions "
         f"better than linear ones (squared error {best_error:.3f} vs {linear_error:.3f}); refining with them"
     )
-    starts, scores = best.viterbi_em(starts, 30)
-    starts, scores = _boundary_search(best, starts, scores)
-    return best.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
+    if len(episodes) <= MAX_SEARCH_EPISODES:
+        return _neighbour_search(best, starts)
+    # The search's cost grows with the episodes (every move refits and rescores them all): search on an evenly
+    # spread subset, then segment the other episodes with controllers fitted on the subset's frames.
+    sub = np.unique(np.linspace(0, len(episodes) - 1, MAX_SEARCH_EPISODES).round().astype(int))
+    rest = np.setdiff1d(np.arange(len(episodes)), sub)
+    subset = _NeighbourModel(
+        [best_columns[i] for i in sub], [model.act[i] for i in sub], model.num_skills, neighbours, var_floor
+    )
+    sub_starts, _ = _neighbour_search(subset, [starts[i] for i in sub])
+    starts = list(starts)
+    for i, st in zip(sub, sub_starts, strict=True):
+        starts[i] = st
+    for _ in range(30):
+        scores = best.scores(starts, folds=[(sub, rest)])
+        moved = False
+        for i in rest:
+            new = monotonic_align(scores[i])
+            moved |= not np.array_equal(new, starts[i])
+            starts[i] = new
+        if not moved:
+            break
+    return starts, best.scores(starts)
+
+
+def _neighbour_search(model: _NeighbourModel, starts):
+    starts, scores = model.viterbi_em(starts, 30)
+    starts, scores = _boundary_search(model, starts, scores)
+    return model.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
 
 
 class _ControllerModel:
@@ -386,13 +413,15 @@ class _NeighbourModel:
         self.obs = [(x - mu) / sd for x in inputs]
         self.act, self.num_skills, self.neighbours, self.var_floor = act, num_skills, neighbours, var_floor
 
-    def _residuals(self, starts) -> list[np.ndarray]:
-        """Per episode, (T_i, K, A): each frame's action minus its prediction under each skill."""
+    def _residuals(self, starts, folds=None) -> list[np.ndarray]:
+        """Per episode, (T_i, K, A): each frame's action minus its prediction under each skill, predicted from
+        the `train` episodes of each (train, test) fold (default: the two halves); episodes in no test set are
+        left unfilled."""
         from scipy.spatial import cKDTree
 
         labels = [starts_to_labels(s, len(o)) for s, o in zip(starts, self.obs, strict=True)]
         out = [np.empty((len(o), self.num_skills, a.shape[1])) for o, a in zip(self.obs, self.act, strict=True)]
-        for train, test in _halves(len(self.obs)):
+        for train, test in _halves(len(self.obs)) if folds is None else folds:
             query = np.concatenate([self.obs[i] for i in test])
             cuts = np.cumsum([len(self.obs[i]) for i in test])[:-1]
             for k in range(self.num_skills):
@@ -404,12 +433,12 @@ class _NeighbourModel:
                     out[i][:, k] = self.act[i] - part
         return out
 
-    def scores(self, starts) -> list[np.ndarray]:
+    def scores(self, starts, folds=None) -> list[np.ndarray]:
         """(T_i, K) log-likelihoods; each half's residual variances come from that half's own held-out
         predictions (pooling them over both halves, tried, ended at 94.5 instead of 97.3 % on maze, 50 demos)."""
-        residuals = self._residuals(starts)
+        residuals = self._residuals(starts, folds)
         out: list[np.ndarray] = [np.empty(0)] * len(residuals)
-        for _, test in _halves(len(residuals)):
+        for _, test in _halves(len(residuals)) if folds is None else folds:
             labels = [starts_to_labels(starts[i], len(residuals[i])) for i in test]
             own = np.concatenate([residuals[i][np.arange(len(lab)), lab] for i, lab in zip(test, labels, strict=True)])
             flat = np.concatenate(labels)
