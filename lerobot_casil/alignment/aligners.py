@@ -200,8 +200,11 @@ def controller_em_align(
     state), and under that model the true segmentation scores far higher than EM's (held-out log-likelihood 36170
     against 15792, 50 demos; a one-off script). EM alone never leaves equal segments there (skill 0, 53 frames, is
     given 82, and its controller learns the extra frames), the search moves the boundaries: maze went from 85.8 to
-    97.3 % (50 demos). On fetch the linear controllers predict better (0.075 against 0.18), so nothing runs; on
-    kitchen the event search runs instead (the neighbour search, tried there, took it from 96.8 to 92.1 %).
+    97.3 % (50 demos). On fetch the linear controllers predict better (0.075 against 0.26 on the robot state; its
+    whole observation has 28 columns, too many to try), so nothing runs; on kitchen the event search runs instead
+    (the neighbour search, tried there, took it from 96.8 to 92.1 %). At 20 maze demos it reaches 94.5 %, and there
+    the wrong segmentation scores higher than the truth's (12164 against 12113): too few demos for this model. Above
+    MAX_SEARCH_EPISODES episodes the search runs on a subset (see `_neighbour_refinement`).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
