@@ -261,7 +261,7 @@ def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_
         candidate = _NeighbourModel(columns, model.act, model.num_skills, neighbours, var_floor)
         error = candidate.held_out_error(starts)
         if error < best_error:
-            best, best_error, best_name, best_columns = candidate, error, name, columns
+            best, best_error, best_name = candidate, error, name
     if best is None:
         return None
     logger.info(
@@ -274,22 +274,13 @@ def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_
     # spread subset, then segment the other episodes with controllers fitted on the subset's frames.
     sub = np.unique(np.linspace(0, len(episodes) - 1, MAX_SEARCH_EPISODES).round().astype(int))
     rest = np.setdiff1d(np.arange(len(episodes)), sub)
-    subset = _NeighbourModel(
-        [best_columns[i] for i in sub], [model.act[i] for i in sub], model.num_skills, neighbours, var_floor
-    )
+    obs, act = [best.obs[i] for i in sub], [model.act[i] for i in sub]
+    subset = _NeighbourModel(obs, act, model.num_skills, neighbours, var_floor)
     sub_starts, _ = _neighbour_search(subset, [starts[i] for i in sub])
     starts = list(starts)
     for i, st in zip(sub, sub_starts, strict=True):
         starts[i] = st
-    for _ in range(30):
-        scores = best.scores(starts, folds=[(sub, rest)])
-        moved = False
-        for i in rest:
-            new = monotonic_align(scores[i])
-            moved |= not np.array_equal(new, starts[i])
-            starts[i] = new
-        if not moved:
-            break
+    starts, _ = best.viterbi_em(starts, 30, folds=[(sub, rest)])  # only `rest` is re-segmented
     return starts, best.scores(starts)
 
 
@@ -424,7 +415,7 @@ class _NeighbourModel:
 
         labels = [starts_to_labels(s, len(o)) for s, o in zip(starts, self.obs, strict=True)]
         out = [np.empty((len(o), self.num_skills, a.shape[1])) for o, a in zip(self.obs, self.act, strict=True)]
-        for train, test in _halves(len(self.obs)) if folds is None else folds:
+        for train, test in self._folds(folds):
             query = np.concatenate([self.obs[i] for i in test])
             cuts = np.cumsum([len(self.obs[i]) for i in test])[:-1]
             for k in range(self.num_skills):
@@ -441,7 +432,7 @@ class _NeighbourModel:
         predictions (pooling them over both halves, tried, ended at 94.5 instead of 97.3 % on maze, 50 demos)."""
         residuals = self._residuals(starts, folds)
         out: list[np.ndarray] = [np.empty(0)] * len(residuals)
-        for _, test in _halves(len(residuals)) if folds is None else folds:
+        for _, test in self._folds(folds):
             labels = [starts_to_labels(starts[i], len(residuals[i])) for i in test]
             own = np.concatenate([residuals[i][np.arange(len(lab)), lab] for i, lab in zip(test, labels, strict=True)])
             flat = np.concatenate(labels)
@@ -450,10 +441,18 @@ class _NeighbourModel:
                 out[i] = -0.5 * ((residuals[i] ** 2) / var[None] + np.log(var[None])).sum(2)
         return out
 
-    def viterbi_em(self, starts, max_iters):
+    def _folds(self, folds):
+        return list(_halves(len(self.obs))) if folds is None else folds
+
+    def viterbi_em(self, starts, max_iters, folds=None):
+        """EM to convergence (or `max_iters`); with `folds`, only their test episodes are re-segmented."""
+        tested = [i for _, test in self._folds(folds) for i in test]
+        starts = list(starts)
         for _ in range(max_iters):
-            scores = self.scores(starts)
-            starts, converged = _resegment(starts, scores)
+            scores = self.scores(starts, folds)
+            new, converged = _resegment([starts[i] for i in tested], [scores[i] for i in tested])
+            for i, st in zip(tested, new, strict=True):
+                starts[i] = st
             if converged:
                 break
         return starts, scores

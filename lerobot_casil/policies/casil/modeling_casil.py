@@ -426,8 +426,8 @@ class CasILPolicy(PreTrainedPolicy):
         # Actions are learnt only on the frames of the skill the low level is conditioned on.
         action_loss = masked_action_loss(actions, target, ll_valid & (frames < ll_end[:, None]), cfg.action_loss)
         remaining = torch.log1p((ll_end[:, None] - 1 - frames).clamp(min=0).float())  # 0 on and past the last frame
-        remaining_loss = (((log_remaining - remaining) ** 2) * ll_valid.float()).sum() / ll_valid.float().sum().clamp(
-            min=1.0)
+        mask = ll_valid.float()
+        remaining_loss = (((log_remaining - remaining) ** 2) * mask).sum() / mask.sum().clamp(min=1.0)
 
         loss = action_loss + cfg.termination_weight * (remaining_loss + duration_loss)
         if cfg.cognition_weight > 0:
