@@ -333,11 +333,13 @@ def annotate(
     report_dir: str | Path | None = None,
     repo_id: str = "local/annotate",
     from_expert_phases: bool = False,
+    neighbours: int = 5,
 ) -> dict:
     """Align, write the subtask rows, write the report; returns the boundary statistics.
 
     `from_expert_phases`: write the scripted expert's true phases (`expert_phases.json` of a `casil-collect`
-    dataset) instead of running an aligner: oracle labels, the upper bound a perfect aligner would give."""
+    dataset) instead of running an aligner: oracle labels, the upper bound a perfect aligner would give.
+    `neighbours`: the controller_em aligner's nearest-neighbour refinement (0: off)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     root = Path(root)
@@ -361,6 +363,7 @@ def annotate(
             camera=camera,
             text_encoder=text_encoder,
             return_scores=True,
+            neighbours=neighbours,
         )
     timestamps = {ep: d["timestamp"] for ep, d in episodes.items()}
     replaced = write_subtask_annotations(root, subtask_rows(alignment, task_priors, timestamps))
@@ -402,7 +405,16 @@ def main(argv: list[str] | None = None) -> None:
         help=f"write the scripted expert's true phases ({PHASES_FILENAME} of a casil-collect dataset) instead of "
         "aligning: oracle labels for benchmarking what perfect alignment gives",
     )
+    p.add_argument(
+        "--neighbours",
+        type=int,
+        default=5,
+        help="neighbours of controller_em's nearest-neighbour refinement, which runs where it predicts the demos' "
+        "actions better than linear controllers (0: off)",
+    )
     args = p.parse_args(argv)
+    if args.neighbours < 0:
+        p.error(f"--neighbours must be >= 0, got {args.neighbours}")
     try:
         annotate(
             args.root,
@@ -414,6 +426,7 @@ def main(argv: list[str] | None = None) -> None:
             args.report_dir,
             args.repo_id,
             args.from_expert_phases,
+            args.neighbours,
         )
     except KeyboardInterrupt:
         sys.exit("casil-annotate: interrupted; the dataset was left as it was.")

@@ -237,3 +237,21 @@ def test_neighbour_search_on_a_subset_segments_the_other_episodes_as_well(maze_d
     assert len(others) == len(frames) - 8
     assert accuracy(starts, others) > accuracy(starts, searched) - 0.05
     assert accuracy(starts, others) > 0.8
+
+
+def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset):
+    """`neighbours=0` (the policy's `alignment_neighbours`, casil-annotate's `--neighbours`) gives the linear
+    controllers' segmentation, and is part of the cache key, so a cached refined alignment is not reused."""
+    from lerobot_casil.alignment import _cache_key, load_episode_arrays
+
+    frames, kwargs, _ = _maze_alignment_case(maze_dataset)
+    meta, tasks = _meta(maze_dataset)
+    priors = {tasks[0]: ["A.", "B.", "C.", "D."]}
+    result = align_dataset(maze_dataset, meta.features, tasks, priors, use_cache=False, neighbours=0)
+    linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
+    assert [result.starts[e] for e in sorted(result.starts)] == [list(s) for s in linear]
+    data = load_episode_arrays(maze_dataset, meta.features)
+    keys = {_cache_key(data, tasks, priors, {"aligner": "controller_em", "neighbours": k}) for k in (0, 5)}
+    assert len(keys) == 2
+    with pytest.raises(ValueError, match="neighbours must be >= 0"):
+        align_dataset(maze_dataset, meta.features, tasks, priors, use_cache=False, neighbours=-1)

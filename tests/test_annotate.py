@@ -147,6 +147,24 @@ def test_annotate_failure_leaves_the_dataset_untouched(fetch_dataset, tmp_path, 
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".ds.annotate")]
 
 
+def test_annotate_passes_neighbours_to_the_aligner_and_rejects_negative(fetch_dataset, tmp_path, monkeypatch):
+    import lerobot_casil.annotate as annotate_mod
+
+    seen = {}
+
+    def stop(*args, **kwargs):
+        seen.update(kwargs)
+        raise KeyboardInterrupt  # nothing past the aligner is needed here
+
+    monkeypatch.setattr(annotate_mod, "align_dataset", stop)
+    with pytest.raises(SystemExit, match="left as it was"):
+        annotate_mod.main(["--root", str(fetch_dataset), "--text-encoder", "hashing", "--neighbours", "0"])
+    assert seen["neighbours"] == 0
+    with pytest.raises(SystemExit) as err:
+        annotate_mod.main(["--root", str(fetch_dataset), "--neighbours", "-1"])
+    assert err.value.code == 2  # argparse's usage error, before anything is read
+
+
 def test_annotations_aligner_maps_paraphrases_and_reports_missing_rows(fetch_dataset):
     priors = ["Open the microwave door.", "Move the kettle to the top burner.", "Flip the light switch."]
     from lerobot_casil.text import embed_texts

@@ -266,3 +266,21 @@ def test_termination_overshoot_teaches_a_skill_to_end_just_past_its_end(trained,
     without_overshoot = _remaining_just_past_skill_ends(without, meta, fetch_dataset)
     assert with_overshoot < policy.config.termination_threshold * 2, (with_overshoot, without_overshoot)
     assert without_overshoot > 2 * with_overshoot, (with_overshoot, without_overshoot)
+
+
+def test_alignment_neighbours_reaches_the_aligner_and_is_validated(fetch_dataset, monkeypatch):
+    import lerobot_casil.policies.casil.modeling_casil as modeling
+    from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+
+    seen = {}
+    real = modeling.align_dataset
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(modeling, "align_dataset", spy)
+    make_casil(fetch_dataset, alignment_neighbours=0)
+    assert seen["neighbours"] == 0
+    with pytest.raises(ValueError, match="alignment_neighbours must be >= 0"):
+        CasILConfig(device="cpu", alignment_neighbours=-1)

@@ -174,6 +174,7 @@ def align_dataset(
     camera: str | None = None,
     text_encoder: str = "hashing",
     return_scores: bool = False,
+    neighbours: int = 5,
 ) -> Alignment:
     """Segment every episode of the dataset at `root` into its task's prior skills (cached).
 
@@ -187,6 +188,8 @@ def align_dataset(
         alignment_model: CLIP-style checkpoint (Hub id or folder) of the "clip" aligner.
         camera: image feature of the "clip" aligner (default: the first camera).
         text_encoder: maps annotation texts that match no prior exactly ("annotations" aligner; see text.py).
+        neighbours: neighbours of the "controller_em" aligner's nearest-neighbour refinement (0: off; see
+            `aligners.controller_em_align`).
         return_scores: also fill `Alignment.scores` with each episode's (T, K) frame-by-skill scores (the cache
             is then not read, since it holds no scores).
     Raises:
@@ -202,7 +205,11 @@ def align_dataset(
             raise AlignmentError(f"Episodes {unknown} are not in the dataset at {root}.")
         data = {ep: data[ep] for ep in episodes}
     _check_episodes(root, data, task_names, task_priors)
+    if neighbours < 0:
+        raise ValueError(f"neighbours must be >= 0, got {neighbours}")
     settings = {"aligner": aligner}
+    if aligner == "controller_em":
+        settings.update(neighbours=neighbours)
     annotation_rows = None
     if aligner == "clip":
         camera = pick_camera(features, camera)
@@ -245,6 +252,7 @@ def align_dataset(
                 len(skills),
                 action_dim=first["action_dim"],
                 event_columns=first["env_columns"],
+                neighbours=neighbours,
             )
         for ep, s, sc in zip(eps, task_starts, task_scores, strict=True):
             starts[ep] = [int(v) for v in s]

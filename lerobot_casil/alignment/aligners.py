@@ -522,12 +522,14 @@ def align_task(
     num_skills: int,
     action_dim: int = 0,
     event_columns: tuple[int, int] | None = None,
+    neighbours: int = 5,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Run a numeric aligner on one task's episodes: (start frames, (T_i, K) score matrices) per episode.
 
-    `event_columns`: where the environment state sits in the frames (controller_em's event term), if any."""
+    `event_columns`: where the environment state sits in the frames (controller_em's event term), if any.
+    `neighbours`: controller_em's nearest-neighbour refinement (0: off)."""
     if name == "controller_em":
-        return controller_em_align(episodes, num_skills, action_dim, event_columns=event_columns)
+        return controller_em_align(episodes, num_skills, action_dim, event_columns=event_columns, neighbours=neighbours)
     if name == "uniform":
         return uniform_align(episodes, num_skills)
     if name == "hmm":

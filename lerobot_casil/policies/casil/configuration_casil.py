@@ -37,7 +37,11 @@ class CasILConfig(CommonPolicyConfig):
             "annotations" (the dataset's own LeRobot `subtask` rows, e.g. written by `casil-annotate`).
         alignment_model: CLIP-style checkpoint (Hub id or local folder; CLIP, SigLIP, ...) of the "clip" aligner.
         alignment_camera: Image feature the "clip" aligner looks at (None: the dataset's first camera).
-        use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner.
+        alignment_neighbours: Neighbours per prediction of the "controller_em" aligner's nearest-neighbour
+            refinement, which it runs by itself where nearest-neighbour controllers predict the demos' actions
+            better than linear ones (maze-like tasks); 0 turns it off. On maze it helps from about 30 demos and
+            can hurt at 20 (README, "Cognition fidelity").
+        use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner settings.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
         max_skill_steps: Largest in-skill step index that gets its own position embedding (later steps share
@@ -81,6 +85,7 @@ class CasILConfig(CommonPolicyConfig):
     aligner: str = "controller_em"
     alignment_model: str = DEFAULT_CLIP_MODEL
     alignment_camera: str | None = None
+    alignment_neighbours: int = 5
     use_alignment_cache: bool = True
 
     # Architecture (on top of the shared sizes).
@@ -104,6 +109,8 @@ class CasILConfig(CommonPolicyConfig):
         super().__post_init__()
         if self.aligner not in ALIGNERS:
             raise ValueError(f"aligner must be one of {ALIGNERS}, got {self.aligner!r}")
+        if self.alignment_neighbours < 0:
+            raise ValueError(f"alignment_neighbours must be >= 0 (0: no refinement), got {self.alignment_neighbours}")
         if self.cognition_weight < 0:
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
         if self.termination_overshoot < 0:

@@ -276,6 +276,7 @@ class CasILPolicy(PreTrainedPolicy):
             alignment_model=self.config.alignment_model,
             camera=self.config.alignment_camera,
             text_encoder=self.config.text_encoder,
+            neighbours=self.config.alignment_neighbours,
         )
         self.alignment = alignment
         self.alignment_summary = self._summarize_alignment(alignment, Path(dataset_meta.root))
