@@ -255,3 +255,26 @@ def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset):
     assert len(keys) == 2
     with pytest.raises(ValueError, match="neighbours must be >= 0"):
         align_dataset(maze_dataset, meta.features, tasks, priors, use_cache=False, neighbours=-1)
+
+
+def test_boundary_search_keeps_every_skill_above_the_length_floor():
+    """The neighbour search's floor: an objective that always rewards shrinking skill 0 shrinks it to a blip
+    without a floor, and to no less than `min_fraction` x the mean skill length with one."""
+    from lerobot_casil.alignment.aligners import _boundary_search
+
+    class ShrinkSkillZero:  # the search's model interface; EM leaves a segmentation as it is
+        num_skills = 4
+        obs = [np.zeros((120, 1))] * 6
+
+        def viterbi_em(self, starts, max_iters):
+            return [st.copy() for st in starts], None
+
+        def held_out_objective(self, starts):
+            return -float(np.mean([st[1] for st in starts]))
+
+    model = ShrinkSkillZero()
+    equal = [uniform_starts(120, 4) for _ in model.obs]
+    free, _ = _boundary_search(model, equal, None)
+    floored, _ = _boundary_search(model, equal, None, min_fraction=1 / 3)
+    assert np.mean([st[1] for st in free]) < 5
+    assert 10 <= np.mean([st[1] for st in floored]) < 30

@@ -284,9 +284,19 @@ def _neighbour_refinement(model, episodes, starts, neighbours, var_floor, event_
     return starts, best.scores(starts)
 
 
+MIN_SKILL_FRACTION = 1 / 3  # the neighbour search keeps every skill at least this x the mean skill length
+
+
 def _neighbour_search(model: _NeighbourModel, starts):
+    """EM, the boundary search and EM again under `model`. The search may not shrink a skill below
+    MIN_SKILL_FRACTION of the mean skill length: a nearest-neighbour controller can cover two legs of a tour
+    as well as one (they lie in different parts of the state space), so with few demos its likelihood can prefer
+    a segmentation where one named skill shrinks to a few frames and the next takes over its leg. On 20 maze
+    demos of a second data seed the search otherwise ended with skill 0 at 13 frames instead of 61 (77.7 % of
+    frames right); with a third of the mean it ended at 90.2 % (a quarter: 80.6 %); on the report's dataset it
+    never comes near the floor."""
     starts, scores = model.viterbi_em(starts, 30)
-    starts, scores = _boundary_search(model, starts, scores)
+    starts, scores = _boundary_search(model, starts, scores, min_fraction=MIN_SKILL_FRACTION)
     return model.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
 
 
@@ -472,7 +482,9 @@ class _NeighbourModel:
 SHIFTS = (-0.375, -0.25, -0.125, -0.0625, 0.0625, 0.125, 0.25, 0.375)  # of the mean skill length
 
 
-def _boundary_search(model: _ControllerModel, starts, scores, em_iters: int = 3, max_moves: int = 30):
+def _boundary_search(
+    model: _ControllerModel, starts, scores, em_iters: int = 3, max_moves: int = 30, min_fraction: float = 0.0
+):
     """Greedy search over whole-dataset boundary shifts, scored by `model.held_out_objective`.
 
     Viterbi EM moves boundaries frame by frame with the controllers fitted to the current segmentation, so a
@@ -480,7 +492,8 @@ def _boundary_search(model: _ControllerModel, starts, scores, em_iters: int = 3,
     light switch) stays there: moving it makes sense only once the controllers are refitted. Each move shifts
     boundary k in every episode by the same fraction of the mean skill length (SHIFTS), runs `em_iters` of EM
     from there, and is kept if it scores best of all moves and better than the current segmentation; it stops
-    when no move helps (or after `max_moves`)."""
+    when no move helps (or after `max_moves`). Moves after which some skill's mean length (over the episodes)
+    is below `min_fraction` x the mean skill length are not taken."""
     num_skills = model.num_skills
     mean_len = np.mean([len(o) for o in model.obs]) / num_skills
     shifts = sorted({int(np.sign(f) * max(1, round(abs(f) * mean_len))) for f in SHIFTS})
@@ -496,6 +509,9 @@ def _boundary_search(model: _ControllerModel, starts, scores, em_iters: int = 3,
                     st[k] = np.clip(st[k] + d, st[k - 1] + 1, upper)
                     moved.append(st)
                 cand, cand_scores = model.viterbi_em(moved, em_iters)
+                lengths = np.mean([np.diff(np.r_[st, len(o)]) for st, o in zip(cand, model.obs, strict=True)], 0)
+                if lengths.min() < min_fraction * mean_len:
+                    continue  # a named skill shrinking to a blip (see _neighbour_search)
                 value = model.held_out_objective(cand)
                 if value > current and (best is None or value > best[0]):
                     best = (value, cand, cand_scores, k, d)
