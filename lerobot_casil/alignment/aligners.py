@@ -293,8 +293,8 @@ def _neighbour_search(model: _NeighbourModel, starts):
     as well as one (they lie in different parts of the state space), so with few demos its likelihood can prefer
     a segmentation where one named skill shrinks to a few frames and the next takes over its leg. On 20 maze
     demos of a second data seed the search otherwise ended with skill 0 at 13 frames instead of 61 (77.7 % of
-    frames right); with a third of the mean it ended at 90.2 % (a quarter: 80.6 %); on the report's dataset it
-    never comes near the floor."""
+    frames right); with a third of the mean it ended at 90.2 % (a quarter: 80.6 %); the report's dataset (20 / 50 /
+    100 demos) and the second seed's 30 and 50 come out the same as without the floor."""
     starts, scores = model.viterbi_em(starts, 30)
     starts, scores = _boundary_search(model, starts, scores, min_fraction=MIN_SKILL_FRACTION)
     return model.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
