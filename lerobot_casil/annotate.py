@@ -42,6 +42,7 @@ from lerobot_casil.alignment import (
     load_episode_arrays,
     starts_to_labels,
 )
+from lerobot_casil.alignment.aligners import DEFAULT_NEIGHBOURS
 from lerobot_casil.collect import PHASES_FILENAME  # the expert's phases; only used to score the report
 from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors
 from lerobot_casil.text import HASHING_ENCODER, MINILM_ID
@@ -333,7 +334,7 @@ def annotate(
     report_dir: str | Path | None = None,
     repo_id: str = "local/annotate",
     from_expert_phases: bool = False,
-    neighbours: int = 5,
+    neighbours: int = DEFAULT_NEIGHBOURS,
 ) -> dict:
     """Align, write the subtask rows, write the report; returns the boundary statistics.
 
@@ -408,7 +409,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--neighbours",
         type=int,
-        default=5,
+        default=DEFAULT_NEIGHBOURS,
         help="neighbours of controller_em's nearest-neighbour refinement, which runs where it predicts the demos' "
         "actions better than linear controllers (0: off)",
     )

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..text import embed_texts
-from .aligners import ALIGNERS, NUMERIC_ALIGNERS, align_task
+from .aligners import ALIGNERS, DEFAULT_NEIGHBOURS, NUMERIC_ALIGNERS, align_task
 from .annotations import annotation_align, read_subtask_rows
 from .monotonic import AlignmentError, monotonic_align, starts_to_labels
 from .vision_language import (
@@ -174,7 +174,7 @@ def align_dataset(
     camera: str | None = None,
     text_encoder: str = "hashing",
     return_scores: bool = False,
-    neighbours: int = 5,
+    neighbours: int = DEFAULT_NEIGHBOURS,
 ) -> Alignment:
     """Segment every episode of the dataset at `root` into its task's prior skills (cached).
 
@@ -198,6 +198,8 @@ def align_dataset(
     """
     if aligner not in ALIGNERS:
         raise ValueError(f"Unknown aligner {aligner!r}; choose one of {ALIGNERS}.")
+    if neighbours < 0:
+        raise ValueError(f"neighbours must be >= 0, got {neighbours}")
     data = load_episode_arrays(root, features)
     if episodes is not None:
         unknown = sorted(set(episodes) - set(data))
@@ -205,8 +207,6 @@ def align_dataset(
             raise AlignmentError(f"Episodes {unknown} are not in the dataset at {root}.")
         data = {ep: data[ep] for ep in episodes}
     _check_episodes(root, data, task_names, task_priors)
-    if neighbours < 0:
-        raise ValueError(f"neighbours must be >= 0, got {neighbours}")
     settings = {"aligner": aligner}
     if aligner == "controller_em":
         settings.update(neighbours=neighbours)

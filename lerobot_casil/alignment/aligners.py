@@ -138,6 +138,9 @@ def _event_scores(
     return [e @ log_p.T for e in events]
 
 
+DEFAULT_NEIGHBOURS = 5  # controller_em's nearest-neighbour refinement (3 was not better across data seeds)
+
+
 def controller_em_align(
     episodes: list[np.ndarray],
     num_skills: int,
@@ -151,7 +154,7 @@ def controller_em_align(
     random_features: int = 128,
     feature_bandwidth: float = 2.0,
     search: bool | None = None,
-    neighbours: int = 5,
+    neighbours: int = DEFAULT_NEIGHBOURS,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Viterbi-EM alignment with one linear-Gaussian controller per skill (see module docstring).
 
@@ -538,7 +541,7 @@ def align_task(
     num_skills: int,
     action_dim: int = 0,
     event_columns: tuple[int, int] | None = None,
-    neighbours: int = 5,
+    neighbours: int = DEFAULT_NEIGHBOURS,
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Run a numeric aligner on one task's episodes: (start frames, (T_i, K) score matrices) per episode.
 

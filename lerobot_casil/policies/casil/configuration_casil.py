@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass, field
 
-from lerobot_casil.alignment.aligners import ALIGNERS
+from lerobot_casil.alignment.aligners import ALIGNERS, DEFAULT_NEIGHBOURS
 from lerobot_casil.alignment.vision_language import DEFAULT_CLIP_MODEL
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
@@ -39,8 +39,8 @@ class CasILConfig(CommonPolicyConfig):
         alignment_camera: Image feature the "clip" aligner looks at (None: the dataset's first camera).
         alignment_neighbours: Neighbours per prediction of the "controller_em" aligner's nearest-neighbour
             refinement, which it runs by itself where nearest-neighbour controllers predict the demos' actions
-            better than linear ones (maze-like tasks); 0 turns it off. On maze it helps from about 30 demos and
-            can hurt at 20 (README, "Cognition fidelity").
+            better than linear ones (maze-like tasks); 0 turns it off. On maze it gained 10-14 points of per-frame
+            accuracy from 30 demos and 5-10 at 20, on two data seeds (README, "Cognition fidelity").
         use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner settings.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
@@ -85,7 +85,7 @@ class CasILConfig(CommonPolicyConfig):
     aligner: str = "controller_em"
     alignment_model: str = DEFAULT_CLIP_MODEL
     alignment_camera: str | None = None
-    alignment_neighbours: int = 5
+    alignment_neighbours: int = DEFAULT_NEIGHBOURS
     use_alignment_cache: bool = True
 
     # Architecture (on top of the shared sizes).
