@@ -170,18 +170,53 @@ def test_random_features_let_controllers_be_nonlinear(seed):
     assert error(linear) > 5
 
 
-def test_neighbour_controllers_never_use_a_frame_to_predict_itself():
+@pytest.mark.parametrize("num_folds", [2, 5, 6])
+def test_neighbour_controllers_never_use_a_frame_to_predict_itself(num_folds, monkeypatch):
     """With actions that are pure noise, a 1-nearest-neighbour controller that could see the frame itself would
-    predict it exactly (error 0); cross-fitted on the other half of the episodes, its error is that of two
-    independent unit normals (about 2)."""
-    from lerobot_casil.alignment.aligners import _NeighbourModel
+    predict it exactly (error 0); cross-fitted on the other folds' episodes (6: one episode per fold), its error
+    is that of two independent unit normals (about 2)."""
+    import lerobot_casil.alignment.aligners as aligners
 
+    monkeypatch.setattr(aligners, "NEIGHBOUR_FOLDS", num_folds)
     rng = np.random.default_rng(0)
     inputs = [rng.normal(size=(50, 3)) for _ in range(6)]
     actions = [rng.normal(size=(50, 2)) for _ in range(6)]
-    model = _NeighbourModel(inputs, actions, num_skills=2, neighbours=1, var_floor=0.05)
+    model = aligners._NeighbourModel(inputs, actions, num_skills=2, neighbours=1, var_floor=0.05)
     starts = [np.array([0, 25])] * 6
     assert 1.5 < model.held_out_error(starts) < 2.5
+
+
+@pytest.mark.parametrize("num_episodes, num_folds", [(20, 5), (7, 5), (3, 5), (6, 2)])
+def test_cross_folds_test_every_episode_once_and_never_train_on_it(num_episodes, num_folds):
+    from lerobot_casil.alignment.aligners import _cross_folds
+
+    folds = list(_cross_folds(num_episodes, num_folds))
+    assert len(folds) == min(num_folds, num_episodes)
+    tested = np.concatenate([test for _, test in folds])
+    assert sorted(tested.tolist()) == list(range(num_episodes))
+    for train, test in folds:
+        assert not set(train) & set(test)
+        assert len(train) + len(test) == num_episodes
+    assert list(_cross_folds(1, num_folds)) == []
+
+
+def test_neighbour_controllers_draw_neighbours_from_every_other_fold(monkeypatch):
+    """Each frame's neighbours come from all the episodes outside its fold: with the episodes in twin pairs
+    (0, 1), (2, 3), ..., a 1-nearest-neighbour controller predicts each frame exactly from its twin as long as
+    the twin is in another fold, under five folds as under two halves (twins differ in parity)."""
+    import lerobot_casil.alignment.aligners as aligners
+
+    rng = np.random.default_rng(0)
+    inputs, actions = [], []
+    for _ in range(5):
+        x, a = rng.normal(size=(40, 3)), rng.normal(size=(40, 2))
+        inputs += [x, x.copy()]
+        actions += [a, a.copy()]
+    starts = [np.array([0, 20])] * 10
+    for num_folds in (2, 5):
+        monkeypatch.setattr(aligners, "NEIGHBOUR_FOLDS", num_folds)
+        model = aligners._NeighbourModel(inputs, actions, num_skills=2, neighbours=1, var_floor=0.05)
+        assert model.held_out_error(starts) < 1e-12
 
 
 def test_neighbour_refinement_stays_off_where_linear_controllers_predict_better(monkeypatch):

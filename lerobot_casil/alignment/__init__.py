@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-CACHE_VERSION = 8  # bump when an aligner's output changes for the same input
+CACHE_VERSION = 9  # bump when an aligner's output changes for the same input
 # (2: var_floor; 3: events; 4: features; 5: search; 6: var_floor 0.05; 7: neighbours; 8: skill-length floor)
 ALIGNMENT_COLUMNS = ("observation.state", "observation.environment_state", "action")
 

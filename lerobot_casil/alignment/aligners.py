@@ -203,11 +203,13 @@ def controller_em_align(
     state), and under that model the true segmentation scores far higher than EM's (held-out log-likelihood 36170
     against 15792, 50 demos; a one-off script). EM alone never leaves equal segments there (skill 0, 53 frames, is
     given 82, and its controller learns the extra frames), the search moves the boundaries: maze went from 85.8 to
-    97.3 % (50 demos). On fetch the linear controllers predict better (0.075 against 0.26 on the robot state; its
-    whole observation has 28 columns, too many to try), so nothing runs; on kitchen the event search runs instead
-    (the neighbour search, tried there, took it from 96.8 to 92.1 %). At 20 maze demos it reaches 94.5 %, and there
-    the wrong segmentation scores higher than the truth's (12164 against 12113): too few demos for this model. Above
-    MAX_SEARCH_EPISODES episodes the search runs on a subset (see `_neighbour_refinement`).
+    97.3 % (50 demos; these figures with two-fold cross-fitting). On fetch the linear controllers predict better
+    (0.075 against 0.26 on the robot state; its whole observation has 28 columns, too many to try), so nothing runs;
+    on kitchen the event search runs instead (the neighbour search, tried there, took it from 96.8 to 92.1 %). With
+    neighbours drawn from the other half of the episodes, 20 maze demos were too few for this model (94.5 %; a wrong
+    segmentation scored higher than the truth's, 12164 against 12113); drawn from the other four of five folds
+    (NEIGHBOUR_FOLDS) they give 98.4 %, and 97.4 / 97.3 % at 50 / 100 demos. Above MAX_SEARCH_EPISODES episodes the
+    search runs on a subset (see `_neighbour_refinement`).
     """
     if action_dim <= 0:
         raise ValueError("the controller_em aligner needs the dataset's 'action' column")
@@ -297,7 +299,8 @@ def _neighbour_search(model: _NeighbourModel, starts):
     a segmentation where one named skill shrinks to a few frames and the next takes over its leg. On 20 maze
     demos of a second data seed the search otherwise ended with skill 0 at 13 frames instead of 61 (77.7 % of
     frames right); with a third of the mean it ended at 90.2 % (a quarter: 80.6 %); the report's dataset (20 / 50 /
-    100 demos) and the second seed's 30 and 50 come out the same as without the floor."""
+    100 demos) and the second seed's 30 and 50 came out the same as without the floor (all measured with two-fold
+    cross-fitting, before NEIGHBOUR_FOLDS = 5; five folds without the floor had given 84.4 % at 20 seed-1 demos)."""
     starts, scores = model.viterbi_em(starts, 30)
     starts, scores = _boundary_search(model, starts, scores, min_fraction=MIN_SKILL_FRACTION)
     return model.viterbi_em(starts, 30)  # the search's moves ran only a few EM iterations
@@ -400,19 +403,35 @@ class _ControllerModel:
 
 def _halves(num_episodes: int):
     """(train, test) episode indices for two-fold cross-fitting: odd -> even, even -> odd (none if < 2)."""
+    return _cross_folds(num_episodes, 2)
+
+
+def _cross_folds(num_episodes: int, num_folds: int):
+    """(train, test) episode indices for k-fold cross-fitting: fold f tests the episodes i with i % k == f and
+    trains on the rest (k: `num_folds`, at most the number of episodes; none if fewer than 2 episodes)."""
     index = np.arange(num_episodes)
-    for fold in (0, 1):
-        train, test = index[index % 2 != fold], index[index % 2 == fold]
+    num_folds = min(num_folds, num_episodes)
+    for fold in range(num_folds):
+        train, test = index[index % num_folds != fold], index[index % num_folds == fold]
         if len(train) and len(test):
             yield train, test
 
 
+# The neighbour controllers' cross-fitting folds. Each frame's neighbours come from the other folds' episodes, so
+# with few demos more folds mean denser neighbours: on 20 maze demos two halves (10 demos to draw neighbours from)
+# let a wrong segmentation score higher than the truth and the search ended at 94.5 % (the report's dataset) and
+# 90.2 % (a second data seed) of frames right; five folds (16 demos) give 98.4 % and 98.8 %. At 50 demos they give
+# 97.4 % and 95.1 % (halves: 97.3 % and 96.6 %).
+NEIGHBOUR_FOLDS = 5
+
+
 class _NeighbourModel:
     """Each skill as a nearest-neighbour controller: a frame's action is predicted by the mean action of the
-    `neighbours` frames nearest to it (standardised inputs) that the segmentation gives that skill in the *other*
-    half of the episodes, with a per-skill diagonal Gaussian residual (variance at least `var_floor`). Always
-    cross-fitted: a frame is never its own neighbour, so a skill cannot claim frames just by having memorised
-    them. It has `_ControllerModel`'s search interface (`viterbi_em`, `held_out_objective`)."""
+    `neighbours` frames nearest to it (standardised inputs) that the segmentation gives that skill in the
+    episodes of the *other* NEIGHBOUR_FOLDS - 1 folds, with a per-skill diagonal Gaussian residual (variance at
+    least `var_floor`). Always cross-fitted: a frame is never its own neighbour, so a skill cannot claim frames
+    just by having memorised them. It has `_ControllerModel`'s search interface (`viterbi_em`,
+    `held_out_objective`)."""
 
     def __init__(self, inputs, act, num_skills, neighbours, var_floor):
         allx = np.concatenate(inputs)
@@ -422,8 +441,8 @@ class _NeighbourModel:
 
     def _residuals(self, starts, folds=None) -> list[np.ndarray]:
         """Per episode, (T_i, K, A): each frame's action minus its prediction under each skill, predicted from
-        the `train` episodes of each (train, test) fold (default: the two halves); episodes in no test set are
-        left unfilled."""
+        the `train` episodes of each (train, test) fold (default: NEIGHBOUR_FOLDS folds); episodes in no test set
+        are left unfilled."""
         from scipy.spatial import cKDTree
 
         labels = [starts_to_labels(s, len(o)) for s, o in zip(starts, self.obs, strict=True)]
@@ -441,8 +460,9 @@ class _NeighbourModel:
         return out
 
     def scores(self, starts, folds=None) -> list[np.ndarray]:
-        """(T_i, K) log-likelihoods; each half's residual variances come from that half's own held-out
-        predictions (pooling them over both halves, tried, ended at 94.5 instead of 97.3 % on maze, 50 demos)."""
+        """(T_i, K) log-likelihoods; each fold's residual variances come from that fold's own held-out
+        predictions (with two halves, pooling them over both, tried, ended at 94.5 instead of 97.3 % on maze, 50
+        demos)."""
         residuals = self._residuals(starts, folds)
         out: list[np.ndarray] = [np.empty(0)] * len(residuals)
         for _, test in self._folds(folds):
@@ -455,7 +475,7 @@ class _NeighbourModel:
         return out
 
     def _folds(self, folds):
-        return list(_halves(len(self.obs))) if folds is None else folds
+        return list(_cross_folds(len(self.obs), NEIGHBOUR_FOLDS)) if folds is None else folds
 
     def viterbi_em(self, starts, max_iters, folds=None):
         """EM to convergence (or `max_iters`); with `folds`, only their test episodes are re-segmented."""

@@ -39,8 +39,8 @@ class CasILConfig(CommonPolicyConfig):
         alignment_camera: Image feature the "clip" aligner looks at (None: the dataset's first camera).
         alignment_neighbours: Neighbours per prediction of the "controller_em" aligner's nearest-neighbour
             refinement, which it runs by itself where nearest-neighbour controllers predict the demos' actions
-            better than linear ones (maze-like tasks); 0 turns it off. On maze it gained 10-14 points of per-frame
-            accuracy from 30 demos and 5-10 at 20, on two data seeds (README, "Cognition fidelity").
+            better than linear ones (maze-like tasks); 0 turns it off. On maze it raised per-frame accuracy from
+            83-86 % to 95-99 % at 20 and 50 demos, on two data seeds (README, "Cognition fidelity").
         use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner settings.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
