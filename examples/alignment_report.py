@@ -2,13 +2,14 @@
 
     .venv/bin/python examples/alignment_report.py [--envs fetch kitchen maze] [--demos 20 50 100]
         [--aligners controller_em hmm uniform] [--work data/alignment_report] [--out results/alignment]
+        [--seed 0] [--no-robustness] [--cost-lengths 250 500 1000 2000 5000]
 
 For every env it collects (once, reused later) a state-only dataset of max(--demos) expert demos with
-`casil-collect`'s code (seed 0), then scores every aligner on the first 20 / 50 / 100 episodes against the
+`casil-collect`'s code (`--seed`, default 0; give each seed its own `--work`), then scores every aligner on the first 20 / 50 / 100 episodes against the
 expert's true phases (the separate phase file, never read by training): per-frame skill accuracy and mean
 absolute boundary error, in frames and in % of the episode length.
 
-Robustness (default aligner, 50 demos): paraphrased priors, one extra skill line that never happens, the skills
+Robustness (default aligner, 50 demos; `--no-robustness` skips it and the diagnostic): paraphrased priors, one extra skill line that never happens, the skills
 listed in the wrong order, and K = 1. Accuracy there is per frame by skill *identity* (is the frame given the
 text of the skill the expert was doing), so a wrongly ordered list scores as the names it puts on the frames.
 
@@ -16,7 +17,7 @@ Diagnostic: `controller_em` started from the true phases instead of equal segmen
 truth, its model is right and only its search is not).
 
 Cost: alignment time per episode for synthetic episodes of T = 250 ... 5000 frames (K = 4, kitchen-sized
-features), which should grow linearly in T * K.
+features), which should grow linearly in T * K (`--cost-lengths` with no values skips it).
 
 Writes <out>/alignment.json and <out>/alignment.md. The "clip" aligner needs a pretrained CLIP checkpoint,
 which cannot be downloaded on an offline machine; pass `--aligners clip --clip-model <folder>` and datasets
@@ -61,7 +62,7 @@ EXTRA_SKILL = "Wave at the camera."
 GOAL_ERROR_PCT, GOAL_ACCURACY = 3.0, 0.95
 
 
-def dataset(env: str, episodes: int, work: Path, images: bool) -> Path:
+def dataset(env: str, episodes: int, work: Path, images: bool, seed: int = 0) -> Path:
     root = work / f"{env}{'_images' if images else ''}"
     if root.exists():
         have = LeRobotDatasetMetadata("local/report", root=root).total_episodes
@@ -69,7 +70,7 @@ def dataset(env: str, episodes: int, work: Path, images: bool) -> Path:
             return root
         raise SystemExit(f"{root} holds {have} episodes, fewer than {episodes}: delete it to recollect.")
     print(f"[alignment_report] collecting {episodes} {env} demos into {root}", flush=True)
-    collect(env, episodes, root, f"local/casil_{env}", seed=0, images=images, progress=False)
+    collect(env, episodes, root, f"local/casil_{env}", seed=seed, images=images, progress=False)
     return root
 
 
@@ -92,7 +93,7 @@ def score(result, phases: dict, canonical: list[int]) -> dict:
 
 
 def run_env(env: str, args) -> tuple[list, list]:
-    root = dataset(env, max(args.demos), args.work, args.images)
+    root = dataset(env, max(args.demos), args.work, args.images, args.seed)
     meta = LeRobotDatasetMetadata("local/report", root=root)
     tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
     (task,) = tasks.values()
@@ -117,6 +118,8 @@ def run_env(env: str, args) -> tuple[list, list]:
             row = {"env": env, "aligner": aligner, "demos": n, "seconds": seconds, **score(result, phases, identity)}
             rows.append(row)
             print(f"[alignment_report] {row}", flush=True)
+    if not args.robustness:
+        return rows, []
     cases = {
         "canonical priors": (priors, identity),
         "paraphrased priors": (PARAPHRASES[env], identity),
@@ -202,6 +205,13 @@ def main():
     p.add_argument("--cost-lengths", nargs="*", type=int, default=[250, 500, 1000, 2000, 5000])
     p.add_argument("--work", type=Path, default=Path("data/alignment_report"))
     p.add_argument("--out", type=Path, default=Path("results/alignment"))
+    p.add_argument("--seed", type=int, default=0, help="collection seed of the datasets (give each its own --work)")
+    p.add_argument(
+        "--robustness",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="score the robustness cases and the from-truth diagnostic (each reruns a 50-demo alignment)",
+    )
     args = p.parse_args()
     rows, robust = [], []
     for env in args.envs:
@@ -213,7 +223,15 @@ def main():
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "alignment.json").write_text(
         json.dumps(
-            {"demos": args.demos, "machine": machine, "rows": rows, "robustness": robust, "cost": costs}, indent=2
+            {
+                "demos": args.demos,
+                "seed": args.seed,
+                "machine": machine,
+                "rows": rows,
+                "robustness": robust,
+                "cost": costs,
+            },
+            indent=2,
         )
     )
 
@@ -222,7 +240,8 @@ def main():
         return "yes" if ok else "no"
 
     lines = [
-        "Alignment vs the expert's true phases (state-only demos of `casil-collect`, seed 0; first N episodes). "
+        f"Alignment vs the expert's true phases (state-only demos of `casil-collect`, seed {args.seed}; first N "
+        "episodes). "
         f"Goal: boundary error <= {GOAL_ERROR_PCT:g} % of the episode and per-frame accuracy >= "
         f"{100 * GOAL_ACCURACY:g} %. Made by `examples/alignment_report.py` on {machine}.",
         "",
