@@ -5,13 +5,14 @@
         [--seed 0] [--no-robustness] [--cost-lengths 250 500 1000 2000 5000]
 
 For every env it collects (once, reused later) a state-only dataset of max(--demos) expert demos with
-`casil-collect`'s code (`--seed`, default 0; give each seed its own `--work`), then scores every aligner on the first 20 / 50 / 100 episodes against the
-expert's true phases (the separate phase file, never read by training): per-frame skill accuracy and mean
-absolute boundary error, in frames and in % of the episode length.
+`casil-collect`'s code (`--seed`, default 0; seed S > 0 goes to <work>/<env>_seed<S>), then scores every aligner on
+the first 20 / 50 / 100 episodes against the expert's true phases (the separate phase file, never read by training):
+per-frame skill accuracy and mean absolute boundary error, in frames and in % of the episode length.
 
-Robustness (default aligner, 50 demos; `--no-robustness` skips it and the diagnostic): paraphrased priors, one extra skill line that never happens, the skills
-listed in the wrong order, and K = 1. Accuracy there is per frame by skill *identity* (is the frame given the
-text of the skill the expert was doing), so a wrongly ordered list scores as the names it puts on the frames.
+Robustness (default aligner, 50 demos; `--no-robustness` skips it and the diagnostic): paraphrased priors, one extra
+skill line that never happens, the skills listed in the wrong order, and K = 1. Accuracy there is per frame by skill
+*identity* (is the frame given the text of the skill the expert was doing), so a wrongly ordered list scores as the
+names it puts on the frames.
 
 Diagnostic: `controller_em` started from the true phases instead of equal segments (if it stays near the
 truth, its model is right and only its search is not).
@@ -63,7 +64,8 @@ GOAL_ERROR_PCT, GOAL_ACCURACY = 3.0, 0.95
 
 
 def dataset(env: str, episodes: int, work: Path, images: bool, seed: int = 0) -> Path:
-    root = work / f"{env}{'_images' if images else ''}"
+    # The seed is in the folder name, so a dataset of another seed is never reused by mistake.
+    root = work / f"{env}{'_images' if images else ''}{f'_seed{seed}' if seed else ''}"
     if root.exists():
         have = LeRobotDatasetMetadata("local/report", root=root).total_episodes
         if have >= episodes:
@@ -205,7 +207,7 @@ def main():
     p.add_argument("--cost-lengths", nargs="*", type=int, default=[250, 500, 1000, 2000, 5000])
     p.add_argument("--work", type=Path, default=Path("data/alignment_report"))
     p.add_argument("--out", type=Path, default=Path("results/alignment"))
-    p.add_argument("--seed", type=int, default=0, help="collection seed of the datasets (give each its own --work)")
+    p.add_argument("--seed", type=int, default=0, help="collection seed of the datasets")
     p.add_argument(
         "--robustness",
         action=argparse.BooleanOptionalAction,
