@@ -5,7 +5,7 @@ Importing this package registers with LeRobot the policy types `casil`, `bc` (fl
 `casil_maze`.
 """
 
-from lerobot_casil.envs import configs as _env_configs  # noqa: F401
+from lerobot_casil.bench.envs import configs as _env_configs  # noqa: F401
 from lerobot_casil.policies.bc.configuration_bc import BCConfig  # noqa: F401
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig  # noqa: F401
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig  # noqa: F401

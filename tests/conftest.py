@@ -1,4 +1,5 @@
-"""Shared fixtures: a small Fetch dataset collected once per session, offline, and helpers to train in-process."""
+"""Shared fixtures (small expert datasets collected once per session, offline, an isolated alignment cache) and
+the `slow` marker on every test under tests/e2e/."""
 
 import os
 
@@ -8,7 +9,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from pathlib import Path
 
 import pytest
-import torch
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -19,7 +19,7 @@ def _alignment_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def fetch_dataset(tmp_path_factory) -> Path:
     """12 successful Fetch expert episodes (state only) with their prior file and phase file."""
-    from lerobot_casil.collect import collect
+    from lerobot_casil.bench.collect import collect
 
     root = tmp_path_factory.mktemp("data") / "casil_fetch"
     collect("fetch", 12, root, "local/casil_fetch", seed=0, progress=False)
@@ -29,123 +29,15 @@ def fetch_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def maze_dataset(tmp_path_factory) -> Path:
     """16 successful maze-tour expert episodes (state only) with their prior file and phase file."""
-    from lerobot_casil.collect import collect
+    from lerobot_casil.bench.collect import collect
 
     root = tmp_path_factory.mktemp("data") / "casil_maze"
     collect("maze", 16, root, "local/casil_maze", seed=0, progress=False)
     return root
 
 
-def make_any(policy_type: str, root, **overrides):
-    """A fresh policy of `policy_type` for the dataset at `root`, built the way lerobot-train builds it."""
-    from lerobot.configs import PreTrainedConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.policies.factory import make_policy
-
-    import lerobot_casil  # noqa: F401  (registers the policy types)
-
-    meta = LeRobotDatasetMetadata("local/casil_fetch", root=root)
-    kwargs = {"device": "cpu", "push_to_hub": False, **overrides}
-    return make_policy(PreTrainedConfig.get_choice_class(policy_type)(**kwargs), ds_meta=meta), meta
-
-
-def make_casil(root, **overrides):
-    """A fresh CasIL policy (with the weightless hashing text encoder) for the dataset at `root`."""
-    return make_any("casil", root, **{"text_encoder": "hashing", **overrides})
-
-
-def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None, reset=True):
-    """Run `policy` on the Fetch env through its pre/post-processors (`reset=False`: keep what was set on the
-    policy since its last reset, e.g. skill commands).
-
-    Returns the actions (steps, action_dim) and, per step, `probe(policy)` (None when no probe is given).
-    """
-    import numpy as np
-    from lerobot.envs.utils import preprocess_observation
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_casil.envs.fetch import FetchPickPlaceEnv
-
-    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
-    env = FetchPickPlaceEnv(obs_type=obs_type)
-    obs, _ = env.reset(seed=seed)
-    if reset:
-        policy.reset()
-    actions, probes = [], []
-    for _ in range(steps):
-        batch = preprocess_observation({k: v[None] for k, v in obs.items()})
-        batch["task"] = [env.task]
-        action = post(policy.select_action(pre(batch)))
-        actions.append(action.numpy()[0])
-        probes.append(probe(policy) if probe else None)
-        obs, *_ = env.step(action.numpy()[0])
-    return np.array(actions), probes
-
-
-def assert_reload_gives_identical_actions(policy, stats, tmp_path):
-    """Save `policy`, reload it in a fresh Python process (as lerobot-eval does), compare a rollout's actions."""
-    import json
-    import subprocess
-    import sys
-
-    import numpy as np
-
-    policy.save_pretrained(tmp_path / "ckpt")
-    actions, _ = rollout(policy, stats)
-    np.save(tmp_path / "expected.npy", actions)
-    (tmp_path / "stats.json").write_text(
-        json.dumps({k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()})
-    )
-    script = f"""
-import json, sys
-import numpy as np
-from lerobot.policies.factory import get_policy_class
-import lerobot_policy_casil  # the plugin registers itself on import, as in lerobot-eval
-sys.path.insert(0, {str(Path(__file__).parent)!r})
-from conftest import rollout
-stats = {{k: {{s: np.array(v) for s, v in d.items()}} for k, d in json.load(open({str(tmp_path / "stats.json")!r})).items()}}
-policy = get_policy_class({policy.name!r}).from_pretrained({str(tmp_path / "ckpt")!r})
-actions, _ = rollout(policy, stats)
-expected = np.load({str(tmp_path / "expected.npy")!r})
-assert np.array_equal(actions, expected), np.abs(actions - expected).max()
-print("IDENTICAL")
-"""
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
-    assert "IDENTICAL" in out.stdout, out.stderr[-3000:]
-
-
-def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int = 0, lr: float = 1e-3):
-    """Train `policy` in-process for `steps` steps; returns the per-step outputs (loss plus the policy's logs)."""
-    from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
-
-    torch.manual_seed(seed)
-    ds = LeRobotDataset(
-        "local/casil_fetch", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
-    )
-    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
-    gen = torch.Generator().manual_seed(seed)
-    from lerobot.utils.collate import lerobot_collate_fn
-
-    collate = lerobot_collate_fn if ds.meta.has_language_columns else None  # as lerobot-train does
-    loader = torch.utils.data.DataLoader(
-        ds, batch_size=batch_size, shuffle=True, generator=gen, drop_last=True, collate_fn=collate
-    )
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
-    policy.train()
-    history = []
-    it = iter(loader)
-    for _ in range(steps):
-        try:
-            batch = next(it)
-        except StopIteration:
-            it = iter(loader)
-            batch = next(it)
-        loss, out = policy.forward(pre(batch))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        history.append({"loss": loss.item(), **out})
-    policy.eval()
-    return history
+def pytest_collection_modifyitems(config, items):
+    e2e = Path(__file__).parent / "e2e"
+    for item in items:
+        if e2e in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.slow)

@@ -13,40 +13,13 @@ non-empty skills. An episode without subtask rows is an error that names it.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
 from ..priors import slugify
 from .monotonic import AlignmentError, monotonic_align
-
-
-def read_subtask_rows(root: str | Path, features: dict) -> dict[int, list[tuple[float, str]]]:
-    """{episode_index: [(timestamp, text), ...] sorted by time} from the `language_persistent` column."""
-    import pyarrow.dataset as pads
-
-    if LANGUAGE_PERSISTENT not in features:
-        raise AlignmentError(
-            f"The dataset at {root} has no '{LANGUAGE_PERSISTENT}' column, so the 'annotations' aligner has nothing "
-            "to read. Write subtask rows first (casil-annotate, or lerobot-annotate), or use another aligner."
-        )
-    table = pads.dataset(Path(root) / "data", format="parquet").to_table(
-        columns=["episode_index", "frame_index", LANGUAGE_PERSISTENT]
-    )
-    ep_idx = table["episode_index"].to_numpy()
-    frame_idx = table["frame_index"].to_numpy()
-    column = table[LANGUAGE_PERSISTENT]
-    out = {}
-    for ep in np.unique(ep_idx):
-        sel = np.flatnonzero(ep_idx == ep)
-        first = int(sel[np.argmin(frame_idx[sel])])  # the persistent slice is the same on every frame
-        rows = column[first].as_py() or []
-        subtasks = [
-            (float(r["timestamp"]), r["content"]) for r in rows if r.get("style") == "subtask" and r.get("content")
-        ]
-        out[int(ep)] = sorted(subtasks)
-    return out
+from .registry import register_aligner
+from .subtasks import read_subtask_rows
 
 
 def map_texts_to_priors(texts: list[str], priors: list[str], embed=None) -> dict[str, int]:
@@ -91,3 +64,24 @@ def annotation_align(
         starts.append(monotonic_align(score))
         scores.append(score)
     return starts, scores
+
+
+@register_aligner
+class AnnotationsAligner:
+    name = "annotations"
+
+    def __init__(self, root, features, options):
+        self.rows = read_subtask_rows(root, features)  # small: one list of rows per episode
+        self.text_encoder = options.text_encoder
+
+    def cache_settings(self, episode_ids):
+        return {"text_encoder": self.text_encoder, "rows": {str(ep): self.rows.get(ep, []) for ep in episode_ids}}
+
+    def align(self, task, skills):
+        from ..text import embed_texts
+
+        def embed(texts):
+            return embed_texts(texts, self.text_encoder).numpy()
+
+        rows = [self.rows.get(ep, []) for ep in task.episode_ids]
+        return annotation_align(rows, task.timestamps, skills, task.episode_ids, embed)

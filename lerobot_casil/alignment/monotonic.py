@@ -52,3 +52,10 @@ def starts_to_labels(starts: np.ndarray, length: int) -> np.ndarray:
     for k, s in enumerate(starts):
         labels[s:] = k
     return labels
+
+
+def resegment(starts: list[np.ndarray], scores: list[np.ndarray]) -> tuple[list[np.ndarray], bool]:
+    """Viterbi EM's segmentation step: every episode's best segmentation under `scores`, and whether none
+    changed (EM has converged)."""
+    new_starts = [monotonic_align(sc) for sc in scores]
+    return new_starts, all(np.array_equal(a, b) for a, b in zip(starts, new_starts, strict=True))

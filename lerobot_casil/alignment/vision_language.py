@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from .monotonic import AlignmentError, monotonic_align
+from .registry import DEFAULT_CLIP_MODEL, register_aligner
 
 logger = logging.getLogger(__name__)
-DEFAULT_CLIP_MODEL = "openai/clip-vit-base-patch32"
 
 
 def pick_camera(features: dict, camera: str | None) -> str:
@@ -125,3 +125,23 @@ def clip_align(
         starts.append(monotonic_align(s))
         scores.append(s)
     return starts, scores
+
+
+@register_aligner
+class ClipAligner:
+    name = "clip"
+
+    def __init__(self, root, features, options):
+        self.root, self.features = root, features
+        self.camera = pick_camera(features, options.camera)
+        self.alignment_model = options.alignment_model
+        self._images = self._scorer = None  # loaded on the first `align`, i.e. only when the cache misses
+
+    def cache_settings(self, episode_ids):
+        return {"alignment_model": self.alignment_model, "camera": self.camera}
+
+    def align(self, task, skills):
+        if self._images is None:
+            self._images = load_episode_images(self.root, self.features, self.camera)
+            self._scorer = VisionLanguageScorer(self.alignment_model)
+        return clip_align([self._images[ep] for ep in task.episode_ids], skills, self._scorer)

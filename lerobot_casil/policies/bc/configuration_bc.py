@@ -13,7 +13,7 @@ class BCConfig(CommonPolicyConfig):
 
     It uses CasIL's observation encoder and a causal transformer like CasIL's low level, over the last
     `history_length` steps of the episode, conditioned on a learned embedding of the task string. With the
-    defaults it has about as many parameters as CasIL on the same data (`examples/param_counts.py` prints
+    defaults it has about as many parameters as CasIL on the same data (`benchmarks/param_counts.py` prints
     both), so a gap between them is not a matter of size.
 
     Args:

@@ -2,8 +2,7 @@
 
 from dataclasses import dataclass, field
 
-from lerobot_casil.alignment.aligners import ALIGNERS, DEFAULT_NEIGHBOURS
-from lerobot_casil.alignment.vision_language import DEFAULT_CLIP_MODEL
+from lerobot_casil.alignment import ALIGNERS, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
 from lerobot_casil.priors import skill_index
@@ -32,15 +31,14 @@ class CasILConfig(CommonPolicyConfig):
             the embeddings are stored in the checkpoint.
         text_feature_dim: Width of the stored text embeddings; filled when training starts.
         aligner: How training demos are split into the prior skills: "controller_em" (default, offline, from
-            the demos' states and actions), "hmm", "uniform" (`lerobot_casil/alignment/aligners.py`), "clip"
+            the demos' states and actions), "hmm", "uniform" (`lerobot_casil/alignment/`), "clip"
             (the paper's: a CLIP-style model scores frames against the prior texts; needs camera images) or
             "annotations" (the dataset's own LeRobot `subtask` rows, e.g. written by `casil-annotate`).
         alignment_model: CLIP-style checkpoint (Hub id or local folder; CLIP, SigLIP, ...) of the "clip" aligner.
         alignment_camera: Image feature the "clip" aligner looks at (None: the dataset's first camera).
         alignment_neighbours: Neighbours per prediction of the "controller_em" aligner's nearest-neighbour
             refinement, which it runs by itself where nearest-neighbour controllers predict the demos' actions
-            better than linear ones (maze-like tasks); 0 turns it off. On maze it raised per-frame accuracy from
-            83-86 % to 95-99 % at 20 and 50 demos, on two data seeds (README, "Cognition fidelity").
+            better than linear ones (actions that are a piecewise function of the state); 0 turns it off.
         use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner settings.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
@@ -60,9 +58,8 @@ class CasILConfig(CommonPolicyConfig):
             also learns to recognise the skill from the observations and the goal.
         gumbel_temperature: Temperature of the straight-through Gumbel-softmax (w/o-cognition mode).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
-            remaining steps. In steps, so keep it well under the shortest skill: on kitchen 3 ends skills
-            better than 0.5, but on fetch (skills of ~12 steps) it ends them too early (README, "Ending a
-            skill").
+            remaining steps. In steps, so keep it well under the shortest skill: a threshold near the length
+            of a short skill ends it too early.
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in

@@ -1,0 +1,348 @@
+"""Inference latency, training throughput, peak memory and checkpoint size of CasIL, its baselines and LeRobot's
+ACT and Diffusion Policy, measured side by side on the same machine, data and observations.
+
+    .venv/bin/python benchmarks/speed_report.py                       # all methods x both observation settings
+    .venv/bin/python benchmarks/speed_report.py --methods casil act_closed_loop --settings kitchen_state
+
+Observation settings: `kitchen_state` (state-only `casil_kitchen`: observation.state + environment_state) and
+`fetch_images` (`casil_fetch` with one 96x96 camera plus the state). Each gets a 20-demo dataset made by the
+collection code (seed 0) under `--work`, reused on later runs.
+
+Each (method, setting) cell runs in its own Python process, so its peak memory (ru_maxrss) is its own:
+1. build the policy from its `configs/policy/<config>.json` the way lerobot-train builds it, with the
+   dataset's statistics and LeRobot's pre/post-processors;
+2. training throughput: `--train-steps` optimizer steps at the config's batch size (32) through LeRobot's
+   dataset with the policy's delta timestamps (`num_workers=0`, as the benchmark uses), after 3 warm-up steps;
+   data time (loading + preprocessing) and compute time (forward, backward, Adam) are timed separately;
+3. `select_action` latency at batch 1, as in a control loop: the dataset's own episodes replayed in order
+   (the same observations for every method; `reset()` at every episode start; from the start again if the
+   dataset is shorter), `--latency-steps` steps after
+   a 20-step warm-up, timing `select_action` alone (`policy_ms`) and the whole pre-process + select_action +
+   post-process (`pipeline_ms`). "Decision steps" are the steps where the policy did more than its per-step
+   work: CasIL's cognition-generator calls (skill starts), a chunked policy's chunk recomputation;
+4. checkpoint size: `save_pretrained` folder (model.safetensors + config).
+
+The policies are trained for only `--train-steps`, so their actions are meaningless; CasIL's skills still
+switch (its generator runs at most once per skill of the prior, K per episode), which is what the latency of
+the generator steps needs. Methods: casil, bc, hbc (this package's configs), act (LeRobot's default config:
+chunk 100, runs 100 steps open-loop), act_closed_loop (same, `n_action_steps=1`: a fresh chunk every step),
+act_cpu (the benchmark's CPU-sized ACT), diffusion (LeRobot's default: horizon 64, 32 action steps, 100
+denoising steps; its cell is capped at 128 replayed steps and 5 training steps, see STEP_CAPS). ACT and
+Diffusion use `pretrained_backbone_weights=null` (no download here).
+
+Writes `<out>/speed.json` and `<out>/speed.md`. Thread count: `--threads` (default 2, this machine's cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+METHODS = {
+    # name: (label, config file under configs/policy, policy overrides)
+    "casil": ("CasIL", "casil", {}),
+    "bc": ("BC", "bc", {}),
+    "hbc": ("H-BC", "hbc", {}),
+    "act": ("ACT (defaults, chunk 100 open-loop)", "act_default", {}),
+    "act_closed_loop": ("ACT (defaults, n_action_steps=1)", "act_default", {"n_action_steps": 1}),
+    "act_cpu": ("ACT (CPU-sized, chunk 20)", "act", {}),
+    "diffusion": ("Diffusion Policy (defaults)", "diffusion_default", {}),
+}
+# Diffusion Policy's defaults take ~35 s per chunk (100 denoising steps of a 250 M-parameter U-Net) and ~12 s
+# per training step at batch 32 on 2 CPU cores, so its cell is capped: 4 chunk recomputations, 5 timed steps.
+STEP_CAPS = {"diffusion": {"latency_steps": 128, "train_steps": 5}}
+WARMUP_STEPS = 20
+DEFAULT_METHODS = ["casil", "bc", "hbc", "act", "act_closed_loop", "diffusion"]
+SETTINGS = {
+    # name: (env, images, control budget in ms per step: the env's control period)
+    "kitchen_state": ("kitchen", False, 80.0),
+    "fetch_images": ("fetch", True, 40.0),
+}
+
+
+def log(msg: str) -> None:
+    print(f"[speed_report] {time.strftime('%H:%M:%S')} {msg}", flush=True)
+
+
+def dataset(setting: str, work: Path, demos: int) -> Path:
+    from lerobot_casil.bench.collect import collect
+
+    env, images, _ = SETTINGS[setting]
+    root = work / "data" / f"{setting}_{demos}"
+    if not (root / "meta" / "info.json").exists():
+        log(f"collecting {demos} {env} demos (images={images}) into {root}")
+        collect(env, demos, root, f"local/speed_{setting}", seed=0, images=images, progress=False)
+    return root
+
+
+def load_policy_config(method: str):
+    """The policy config of `configs/policy/<name>.json` plus the method's overrides (as lerobot-train reads it)."""
+    from lerobot.configs import PreTrainedConfig
+
+    _, name, overrides = METHODS[method]
+    fields = json.loads((REPO / "configs" / "policy" / f"{name}.json").read_text())
+    policy_fields = dict(fields["policy"])
+    kind = policy_fields.pop("type")
+    return PreTrainedConfig.get_choice_class(kind)(**{**policy_fields, **overrides}), int(fields["batch_size"])
+
+
+def percentiles(ms: list[float]) -> dict:
+    a = np.asarray(ms)
+    if a.size == 0:
+        return {}
+    return {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
+            "mean": float(a.mean()), "n": int(a.size)}
+
+
+def is_decision_step(policy) -> bool:
+    """Will this select_action call do more than the per-step work (skill start, chunk recomputation)?"""
+    if hasattr(policy, "_state") and policy.name == "casil":
+        return policy._state is None or bool(policy._state.need_new.any())
+    queue = getattr(policy, "_action_queue", None)
+    if queue is not None:
+        return len(queue) == 0
+    queues = getattr(policy, "_queues", None)
+    if isinstance(queues, dict) and "action" in queues:
+        return len(queues["action"]) == 0
+    return False
+
+
+def measure_cell(method: str, root: Path, args) -> dict:
+    import torch
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    import lerobot_casil  # noqa: F401  (registers the policy types)
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    cfg, batch_size = load_policy_config(method)
+    meta = LeRobotDatasetMetadata("local/speed", root=root)
+    policy = make_policy(cfg, ds_meta=meta)
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    n_params = sum(p.numel() for p in policy.parameters())
+
+    # --- training throughput
+    train_set = LeRobotDataset("local/speed", root=root, delta_timestamps=resolve_delta_timestamps(cfg, meta))
+    loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, num_workers=0,
+                                         drop_last=True)
+    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    policy.train()
+    data_s, compute_s = [], []
+    it = iter(loader)
+    for step in range(3 + args.train_steps):
+        t0 = time.perf_counter()
+        try:
+            batch = next(it)
+        except StopIteration:
+            it = iter(loader)
+            batch = next(it)
+        batch = pre(batch)
+        t1 = time.perf_counter()
+        loss, _ = policy.forward(batch)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.get_optimizer_preset().grad_clip_norm)
+        optimizer.step()
+        optimizer.zero_grad()
+        t2 = time.perf_counter()
+        if step >= 3:
+            data_s.append(t1 - t0)
+            compute_s.append(t2 - t1)
+    train_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    step_s = float(np.mean(data_s) + np.mean(compute_s))
+
+    # --- checkpoint size
+    with tempfile.TemporaryDirectory() as tmp:
+        policy.save_pretrained(tmp)
+        ckpt_mb = sum(f.stat().st_size for f in Path(tmp).iterdir()) / 2**20
+
+    # --- select_action latency on the dataset's episodes, replayed in order
+    replay = LeRobotDataset("local/speed", root=root)
+    frames = []
+    for i in range(min(len(replay), args.latency_steps)):
+        item = replay[i]
+        obs = {k: v[None] for k, v in item.items() if k.startswith("observation.")}
+        frames.append((int(item["episode_index"]), obs, item["task"]))
+    # A dataset with fewer frames than --latency-steps is replayed again from its first episode.
+    frames = [frames[i % len(frames)] for i in range(args.latency_steps)]
+    policy.eval()
+    policy_ms, pipeline_ms, decision_ms, other_ms = [], [], [], []
+    with torch.inference_mode():
+        for _, obs, task in frames[:WARMUP_STEPS]:  # warm-up pass, then replay from the first frame
+            post(policy.select_action(pre({**obs, "task": [task]})))
+        episode = None
+        for ep, obs, task in frames:
+            if ep != episode:
+                policy.reset()
+                episode = ep
+            t0 = time.perf_counter()
+            batch = pre({**obs, "task": [task]})
+            decision = is_decision_step(policy)
+            t1 = time.perf_counter()
+            action = policy.select_action(batch)
+            t2 = time.perf_counter()
+            post(action)
+            t3 = time.perf_counter()
+            ms = (t2 - t1) * 1e3
+            policy_ms.append(ms)
+            pipeline_ms.append((t3 - t0) * 1e3)
+            (decision_ms if decision else other_ms).append(ms)
+    return {
+        "method": method,
+        "label": METHODS[method][0],
+        "parameters": n_params,
+        "batch_size": batch_size,
+        "train_data_s_per_step": float(np.mean(data_s)),
+        "train_compute_s_per_step": float(np.mean(compute_s)),
+        "train_samples_per_s": batch_size / step_s,
+        "train_compute_samples_per_s": batch_size / float(np.mean(compute_s)),
+        "peak_rss_mb": train_rss,
+        "baseline_rss_mb": base_rss,
+        "checkpoint_mb": ckpt_mb,
+        "policy_ms": percentiles(policy_ms),
+        "pipeline_ms": percentiles(pipeline_ms),
+        "decision_step_ms": percentiles(decision_ms),
+        "other_step_ms": percentiles(other_ms),
+        "episodes_replayed": sum(1 for i, f in enumerate(frames) if i == 0 or f[0] != frames[i - 1][0]),
+        "threads": args.threads,
+    }
+
+
+def run_cell_subprocess(method: str, setting: str, root: Path, args) -> dict:
+    """One cell in a fresh interpreter (own peak memory, no warm caches from other methods)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "cell.json"
+        caps = STEP_CAPS.get(method, {})
+        train_steps = min(args.train_steps, caps.get("train_steps", args.train_steps))
+        latency_steps = min(args.latency_steps, caps.get("latency_steps", args.latency_steps))
+        cmd = [sys.executable, __file__, "--_cell", method, str(root), str(out), "--threads", str(args.threads),
+               "--train-steps", str(train_steps), "--latency-steps", str(latency_steps)]
+        env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"[speed_report] {method} on {setting} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
+        cell = json.loads(out.read_text())
+    cell["setting"] = setting
+    return cell
+
+
+def fmt(stats: dict, key: str) -> str:
+    return f"{stats[key]:.2f}" if stats else "-"
+
+
+def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | None = None) -> None:
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {"machine": machine, "threads": args.threads, "train_steps": args.train_steps,
+            "latency_steps": args.latency_steps, "step_caps": STEP_CAPS, "command": " ".join(sys.argv), "alignment_cost": costs or []}
+    (args.out / "speed.json").write_text(json.dumps({**meta, "cells": cells}, indent=2))
+    lines = [
+        "# Speed: select_action latency, training throughput, memory, checkpoint size",
+        "",
+        f"Made by `.venv/bin/python benchmarks/speed_report.py` ({machine}, {args.threads} torch threads; "
+        f"{args.latency_steps} replayed steps at batch 1 after a 20-step warm-up; {args.train_steps} timed "
+        "training steps at the config's batch size after 3 warm-up steps). `policy` = select_action alone, "
+        "`pipeline` = pre-process + select_action + post-process. Diffusion Policy's cell is capped at "
+        f"{STEP_CAPS['diffusion']['latency_steps']} steps and {STEP_CAPS['diffusion']['train_steps']} training "
+        "steps (it is that slow here). Decision steps: CasIL's cognition-generator "
+        "calls, a chunked policy's chunk recomputation. Ratios: ACT closed-loop p50 / this p50, and this p50 / "
+        "the env's control period.",
+    ]
+    for setting in dict.fromkeys(c["setting"] for c in cells):
+        rows = [c for c in cells if c["setting"] == setting]
+        budget = SETTINGS[setting][2]
+        act_cl = next((c for c in rows if c["method"] == "act_closed_loop"), None)
+        lines += [
+            "",
+            f"## {setting} (control period {budget:.0f} ms)",
+            "",
+            "| method | params | policy p50 ms | p99 | max | mean | pipeline p50 | decision steps (n, p50, max) "
+            "| ACT closed-loop p50 / p50 | p50 / control period | train samples/s (data+compute) "
+            "| compute-only samples/s | peak RSS MB | checkpoint MB |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for c in rows:
+            p, d = c["policy_ms"], c["decision_step_ms"]
+            speedup = f"{act_cl['policy_ms']['p50'] / p['p50']:.1f}x" if act_cl else "-"
+            dec = f"{d['n']}, {d['p50']:.2f}, {d['max']:.2f}" if d else "0"
+            lines.append(
+                f"| {c['label']}{' (reused)' if c.get('reused') else ''} | {c['parameters'] / 1e6:.2f} M | {p['p50']:.2f} | {p['p99']:.2f} | {p['max']:.2f} "
+                f"| {p['mean']:.2f} | {fmt(c['pipeline_ms'], 'p50')} | {dec} | {speedup} "
+                f"| {p['p50'] / budget * 100:.2f} % | {c['train_samples_per_s']:.1f} "
+                f"| {c['train_compute_samples_per_s']:.1f} | {c['peak_rss_mb']:.0f} | {c['checkpoint_mb']:.1f} |"
+            )
+    if costs:
+        lines += ["", "## Alignment cost (controller_em, 4 skills, 10 synthetic episodes per length)", "",
+                  "| T | seconds per episode | us per frame x skill |", "|---|---|---|"]
+        lines += [f"| {c['T']} | {c['seconds_per_episode']:.3f} | {c['us_per_frame_skill']:.2f} |" for c in costs]
+    (args.out / "speed.md").write_text("\n".join(lines) + "\n")
+    log(f"wrote {args.out / 'speed.md'} and speed.json")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--methods", nargs="+", default=DEFAULT_METHODS, choices=list(METHODS))
+    p.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    p.add_argument("--demos", type=int, default=20, help="demos per dataset")
+    p.add_argument("--train-steps", type=int, default=20, help="timed training steps (after 3 warm-up steps)")
+    p.add_argument("--latency-steps", type=int, default=1000, help="timed select_action steps (after a 20-step warm-up)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--cost-lengths", nargs="*", type=int, default=[250, 500, 1000, 2000, 5000],
+                   help="episode lengths of the alignment-cost table (none: skip it)")
+    p.add_argument("--work", type=Path, default=REPO / "outputs" / "speed")
+    p.add_argument("--out", type=Path, default=REPO / "results" / "speed")
+    p.add_argument("--reuse", nargs="*", default=[], choices=list(METHODS),
+                   help="methods whose cells are taken from the existing <out>/speed.json instead of measured again "
+                        "(e.g. diffusion, ~10 minutes here); they are marked 'reused' in the JSON")
+    p.add_argument("--_cell", nargs=3, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args._cell:
+        method, root, out = args._cell
+        cell = measure_cell(method, Path(root), args)
+        Path(out).write_text(json.dumps(cell))
+        return
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
+    old_cells = {}
+    if args.reuse:
+        old = json.loads((args.out / "speed.json").read_text()) if (args.out / "speed.json").is_file() else {}
+        old_cells = {(c["method"], c["setting"]): {**c, "reused": True} for c in old.get("cells", [])}
+    cells = []
+    for setting in args.settings:
+        root = dataset(setting, args.work, args.demos)
+        for method in args.methods:
+            if method in args.reuse:
+                if (method, setting) not in old_cells:
+                    raise SystemExit(f"[speed_report] --reuse {method}: no {setting} cell in {args.out / 'speed.json'}")
+                cells.append(old_cells[(method, setting)])
+                log(f"{setting} {method}: reused from {args.out / 'speed.json'}")
+                continue
+            t0 = time.time()
+            cell = run_cell_subprocess(method, setting, root, args)
+            cells.append(cell)
+            pm = cell["policy_ms"]
+            log(f"{setting} {method}: select_action p50 {pm['p50']:.2f} ms p99 {pm['p99']:.2f} max {pm['max']:.2f}; "
+                f"train {cell['train_samples_per_s']:.1f} samples/s; peak {cell['peak_rss_mb']:.0f} MB "
+                f"({time.time() - t0:.0f} s)")
+            write_outputs(cells, args, machine)  # partial results survive an interrupted run
+    costs = []
+    if args.cost_lengths:
+        from lerobot_casil.bench.alignment_cost import cost
+
+        costs = cost(args.cost_lengths)
+    write_outputs(cells, args, machine, costs)
+
+
+if __name__ == "__main__":
+    main()

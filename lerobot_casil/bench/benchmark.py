@@ -1,0 +1,245 @@
+"""The paper's comparison as one command: methods x envs x demo counts x seeds, through LeRobot's own CLIs.
+
+    .venv/bin/python benchmarks/benchmark.py --preset quick          # well under an hour on a 2-core CPU
+    .venv/bin/python benchmarks/benchmark.py --preset full           # the whole grid (see the README for its time)
+    .venv/bin/python benchmarks/benchmark.py --methods casil bc --envs kitchen --demos 20 100 --seeds 3 --steps 3000
+
+Every cell (method, env, demos, seed) is: a state-only dataset of the first N expert demos (`casil-collect`
+code, collection seed 0, so the 20-demo set is the first 20 of the 100-demo set), `lerobot-train` with the
+method's config under `configs/policy/` for the same number of steps and batch size as every other method
+(`--steps`, and the batch size each config sets: 32 for all), and `lerobot-eval` on the same evaluation
+episodes (seeds 1000, 1001, ... of `lerobot-eval`, disjoint from the demo seeds). Kitchen and maze also report
+the mean number of subtasks completed (their reward is 1 per newly completed subtask, so `lerobot-eval`'s
+`avg_sum_reward` is that count).
+
+Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
+seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
+and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
+
+Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
+phases: an upper bound that shows what alignment costs), bc, hbc, act and diffusion (LeRobot's,
+with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
+use LeRobot's defaults). Option-GAIL and the Humanoid tasks are not run (rows marked so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+from lerobot_casil.bench.runs import BIN, LOCAL_TRAIN_ARGS, collected_dataset, evaluate, logger, quiet_library_output, run_cli
+
+METHODS = {
+    # name: (label, lerobot-train arguments)
+    "casil": ("CasIL", ["--config_path=configs/policy/casil.json"]),
+    # Upper bound, not a method a user can run on real demos: CasIL trained on the scripted expert's true phases
+    # (written into a copy of the dataset by `casil-annotate --from-expert-phases`) instead of the offline
+    # aligner's. It separates what the alignment costs from what the rest of CasIL does.
+    "casil_oracle": ("CasIL, oracle skill labels (upper bound)",
+                     ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
+    "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
+    "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
+    "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
+    "act": ("ACT (CPU-sized)", ["--config_path=configs/policy/act.json"]),
+    "diffusion": ("Diffusion Policy (CPU-sized)", ["--config_path=configs/policy/diffusion.json"]),
+    "act_default": ("ACT (LeRobot defaults)", ["--config_path=configs/policy/act_default.json"]),
+    "diffusion_default": ("Diffusion Policy (LeRobot defaults)", ["--config_path=configs/policy/diffusion_default.json"]),
+}
+NOT_RUN = ["Option-GAIL"]
+ENVS = ("kitchen", "fetch", "maze")
+SUBTASK_ENVS = ("kitchen", "maze")
+PRESETS = {
+    # quick: the two headline methods on the env where a short CPU run already learns the task, one seed:
+    # about 25 minutes on 2 cores. It checks the pipeline and shows the comparison, not the paper's result.
+    "quick": dict(methods=["casil", "bc"], envs=["fetch"], demos=[20, 50], seeds=1, steps=1500, eval_episodes=50),
+    # full: the issue's grid; about 6 methods x 3 envs x 3 demo counts x 3 seeds = 162 cells of ~10-25 minutes
+    # each on 2 CPU cores (roughly 40 hours), far less on a GPU machine.
+    "full": dict(methods=["casil", "casil_wo_cognition", "bc", "hbc", "act", "diffusion"], envs=list(ENVS),
+                 demos=[20, 50, 100], seeds=3, steps=3000, eval_episodes=50),
+}
+
+
+log = logger("benchmark")
+
+
+def dataset(env: str, demos: int, work: Path) -> Path:
+    return collected_dataset(env, demos, work, log)
+
+
+def oracle_dataset(env: str, demos: int, work: Path) -> Path:
+    """A copy of the (env, demos) dataset with the expert's true phases as subtask annotations."""
+    from lerobot_casil.cli.annotate import annotate
+
+    root = work / "data" / f"{env}_{demos}_oracle"
+    if not (root / "meta" / "info.json").is_file():
+        base = dataset(env, demos, work)
+        shutil.rmtree(root, ignore_errors=True)
+        tmp = root.with_name(root.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(base, tmp)
+        annotate(tmp, from_expert_phases=True, report_dir=work / "reports" / root.name)
+        os.replace(tmp, root)  # only a fully annotated copy gets the final name
+    return root
+
+
+def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
+    # Everything that changes the result is in the name, so a rerun with other settings never reuses a cell.
+    name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
+    cell_path = args.work / "cells" / f"{name}.json"
+    if cell_path.is_file():
+        return json.loads(cell_path.read_text())
+    data = oracle_dataset(env, demos, args.work) if method == "casil_oracle" else dataset(env, demos, args.work)
+    run_dir = args.work / "runs" / name
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    logs = args.work / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log(f"{name}: training {args.steps} steps")
+    t0 = time.perf_counter()
+    run_cli(
+        [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
+         f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
+         f"--save_freq={args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS],
+        logs / f"{name}.train.log",
+        "benchmark",
+    )
+    train_s = time.perf_counter() - t0
+    log(f"{name}: evaluating {args.eval_episodes} episodes")
+    t0 = time.perf_counter()
+    overall = evaluate(run_dir / "checkpoints/last/pretrained_model", env, args.eval_episodes, args.eval_seed,
+                       args.work / "evals" / name, "benchmark")
+    result = {
+        "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
+        "success": overall["pc_success"] / 100.0,
+        # kitchen and maze: reward 1 per newly completed subtask; fetch's reward is the env's own (no subtasks)
+        "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None,
+        "eval_episodes": overall["n_episodes"], "train_s": train_s, "eval_s": time.perf_counter() - t0,
+    }
+    if not args.keep_checkpoints:
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
+    cell_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cell_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, cell_path)  # a half-finished cell never looks finished
+    subtasks = "" if result["subtasks"] is None else f", subtasks {result['subtasks']:.2f}"
+    log(f"{name}: success {100 * result['success']:.1f} %{subtasks}, train {train_s / 60:.1f} min")
+    return result
+
+
+def summarize(cells: list[dict], args) -> dict:
+    table = {}
+    for c in cells:
+        table.setdefault((c["method"], c["env"], c["demos"]), []).append(c)
+    out = []
+    for (method, env, demos), group in sorted(table.items()):
+        s = np.array([c["success"] for c in group])
+        sub = np.array([np.nan if c["subtasks"] is None else c["subtasks"] for c in group], dtype=float)
+        out.append({"method": method, "env": env, "demos": demos, "seeds": len(group),
+                    "success_mean": float(s.mean()), "success_std": float(s.std()),
+                    "subtasks_mean": None if np.isnan(sub).any() else float(sub.mean()),
+                    "subtasks_std": None if np.isnan(sub).any() else float(sub.std()),
+                    "train_min_mean": float(np.mean([c["train_s"] for c in group]) / 60)})
+    return out
+
+
+def write_outputs(rows: list[dict], args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
+    meta = {"steps": args.steps, "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
+            "seeds": args.seeds, "machine": machine, "preset": args.preset}
+    (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows}, indent=2))
+    envs = [e for e in ENVS if any(r["env"] == e for r in rows)]
+    demos = sorted({r["demos"] for r in rows})
+    cols = [(e, d) for e in envs for d in demos]
+    get = {(r["method"], r["env"], r["demos"]): r for r in rows}
+    lines = [
+        f"Success rate (%) over {args.eval_episodes} evaluation episodes (lerobot-eval seeds from {args.eval_seed}), "
+        f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method; state-only observations; "
+        f"{machine}. Kitchen and maze cells also give the mean subtasks completed (of 4). "
+        f"Made by `benchmarks/benchmark.py{' --preset ' + args.preset if args.preset else ''}`.",
+        "",
+        "| method | " + " | ".join(f"{e}, {d} demos" for e, d in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
+    for m in methods:
+        cells = []
+        for e, d in cols:
+            r = get.get((m, e, d))
+            if r is None:
+                cells.append("-")
+                continue
+            txt = f"{100 * r['success_mean']:.1f} +- {100 * r['success_std']:.1f}"
+            if r["subtasks_mean"] is not None:
+                txt += f" ({r['subtasks_mean']:.2f})"
+            cells.append(txt)
+        lines.append(f"| {METHODS[m][0]} | " + " | ".join(cells) + " |")
+    for m in NOT_RUN:
+        lines.append(f"| {m} | " + " | ".join("not run" for _ in cols) + " |")
+    (args.out / "results.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
+    for ax, e in zip(axes[0], envs, strict=True):
+        for m in methods:
+            pts = [(d, get[(m, e, d)]) for d in demos if (m, e, d) in get]
+            if not pts:
+                continue
+            x = [d for d, _ in pts]
+            y = np.array([100 * r["success_mean"] for _, r in pts])
+            err = np.array([100 * r["success_std"] for _, r in pts])
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=METHODS[m][0])
+        ax.set_title(e)
+        ax.set_xlabel("demonstrations")
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(-5, 105)
+        ax.set_xticks(demos)
+    axes[0, -1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(args.out / "success_vs_demos.png", dpi=120)
+    plt.close(fig)
+    log(f"wrote {args.out / 'results.md'}, results.json, success_vs_demos.png")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="defaults for the options below")
+    p.add_argument("--methods", nargs="+", choices=sorted(METHODS))
+    p.add_argument("--envs", nargs="+", choices=ENVS)
+    p.add_argument("--demos", nargs="+", type=int)
+    p.add_argument("--seeds", type=int, help="training seeds per cell (1000, 1001, ...)")
+    p.add_argument("--steps", type=int, help="training steps, the same for every method")
+    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--eval-seed", type=int, default=1000)
+    p.add_argument("--work", type=Path, default=Path("outputs/benchmark"))
+    p.add_argument("--out", type=Path, default=Path("results/benchmark"))
+    p.add_argument("--keep-checkpoints", action="store_true")
+    args = p.parse_args(argv)
+    quiet_library_output(log)
+    defaults = PRESETS[args.preset or "quick"]
+    for key, value in defaults.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    grid = [(m, e, d, s) for e in args.envs for d in args.demos for m in args.methods for s in range(args.seeds)]
+    log(f"{len(grid)} cells: methods {args.methods} x envs {args.envs} x demos {args.demos} x {args.seeds} seed(s), "
+        f"{args.steps} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
+    cells = []
+    for i, (m, e, d, s) in enumerate(grid):
+        log(f"cell {i + 1}/{len(grid)}")
+        cells.append(run_cell(m, e, d, 1000 + s, args))
+    write_outputs(summarize(cells, args), args)
+
+
+if __name__ == "__main__":
+    main()

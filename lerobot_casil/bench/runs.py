@@ -1,0 +1,133 @@
+"""Shared by the benchmark scripts under benchmarks/: LeRobot's CLIs run in subprocesses, offline, on datasets made once.
+
+Part of the benchmark harness, not of the method: paths are relative to the repository checkout (`REPO`), where
+the configs under `configs/` live.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+# What every local training run here passes: CPU, nothing uploaded, no dataloader workers (they cost a 30 s
+# start on 2 cores), no evaluation inside training, no wandb.
+LOCAL_TRAIN_ARGS = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0", "--env_eval_freq=0",
+                    "--wandb.enable=false"]  # fmt: skip
+
+
+def logger(tag: str):
+    def log(msg: str) -> None:
+        print(f"[{tag}] {time.strftime('%H:%M:%S')} {msg}", flush=True)
+
+    return log
+
+
+def quiet_library_output(log) -> None:
+    """Keep this process's console to the job's own progress: no `datasets` "Map" bar per episode, and
+    LeRobot's torchcodec traceback (FFmpeg libraries missing, so it decodes video with pyav) said once, briefly."""
+    import datasets
+
+    datasets.disable_progress_bars()
+
+    class _Torchcodec(logging.Filter):
+        said = False
+
+        def filter(self, record: logging.LogRecord) -> bool:
+            if "torchcodec" not in record.getMessage():
+                return True
+            if not _Torchcodec.said:
+                log("note: torchcodec cannot load FFmpeg here, so LeRobot decodes video with pyav (state-only data "
+                    "has no video; the subprocess logs keep the full message)")
+                _Torchcodec.said = True
+            return False
+
+    logging.getLogger("lerobot.utils.import_utils").addFilter(_Torchcodec())
+
+
+def cli_env() -> dict:
+    return {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+def fail(tag: str, returncode: int, cmd: list[str], log_path: Path) -> None:
+    tail = log_path.read_text(errors="replace")[-3000:]
+    raise SystemExit(f"[{tag}] failed ({returncode}): {' '.join(cmd)}\n--- {log_path} ---\n{tail}")
+
+
+# LeRobot's tqdm bars: "Training:  40%|####  | 600/1500 [01:00<01:30, 9.9step/s]" (lerobot-train) and
+# "Stepping through eval batches:  20%|...| 1/5 [00:30<02:00, ...]" (lerobot-eval).
+PROGRESS_BAR = re.compile(r"(Training|Stepping through eval batches):\s*\d+%\|[^|]*\|\s*(\d+)/(\d+) \[([^<\]]*)<([^,\]]*)")
+TRAIN_LOSS = re.compile(r"\bstep:\S+ .*\bloss:([0-9.]+)")  # lerobot-train's log line every log_freq steps
+
+
+def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 30.0) -> str:
+    """Run a CLI with its (long) output in `log_path`; return that output, or stop with its tail on failure.
+
+    While it runs, one console line every `progress_every_s` seconds (and at the end) relays its progress bar:
+    steps or evaluation batches done, elapsed time, ETA and, for training, the last logged loss."""
+    log = logger(tag)
+    what = {"Training": "training step", "Stepping through eval batches": "eval batch"}
+    last_print, last_done, loss = time.monotonic(), None, None
+    with log_path.open("w") as f:
+        # Text mode splits on "\r" too, so every tqdm update arrives as its own line.
+        proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, errors="replace")
+        for line in proc.stdout:
+            bar = PROGRESS_BAR.search(line)
+            if bar is None:
+                f.write(line)
+                if m := TRAIN_LOSS.search(line):
+                    loss = m.group(1)
+                continue
+            done, total = int(bar.group(2)), int(bar.group(3))
+            now = time.monotonic()
+            if done != last_done and (now - last_print >= progress_every_s or done == total):
+                extra = f", loss {loss}" if loss and bar.group(1) == "Training" else ""
+                log(f"  {what[bar.group(1)]} {done}/{total}, {bar.group(4)} elapsed, ETA {bar.group(5)}{extra}")
+                f.write(line)
+                last_print, last_done = now, done
+        returncode = proc.wait()
+    if returncode != 0:
+        fail(tag, returncode, cmd, log_path)
+    return log_path.read_text(errors="replace")
+
+
+def collected_dataset(env: str, demos: int, work: Path, log) -> Path:
+    """`work/data/<env>_<demos>`: `demos` state-only expert demos (collection seed 0), collected once."""
+    from lerobot_casil.bench.collect import collect
+
+    root = work / "data" / f"{env}_{demos}"
+    if not (root / "meta" / "info.json").is_file():
+        shutil.rmtree(root, ignore_errors=True)
+        log(f"collecting {demos} {env} demos into {root}")
+        collect(env, demos, root, f"local/casil_{env}_{demos}", seed=0, progress=False)
+    return root
+
+
+def evaluate(ckpt: Path, env: str, episodes: int, seed: int, out: Path, tag: str) -> dict:
+    """`lerobot-eval` of a checkpoint (batches of up to 10 envs); its `overall` metrics."""
+    shutil.rmtree(out, ignore_errors=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    run_cli([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env}",
+             f"--eval.n_episodes={episodes}", f"--eval.batch_size={min(10, episodes)}", "--policy.device=cpu",
+             f"--output_dir={out}", f"--seed={seed}"], out.with_name(out.name + ".log"), tag)  # fmt: skip
+    return json.loads((out / "eval_info.json").read_text())["overall"]
+
+
+def add_run_arguments(p, name: str, steps: int, eval_episodes: int) -> None:
+    """The options every report's training + evaluation run takes; `name` picks outputs/<name>, results/<name>."""
+    p.add_argument("--env", default="fetch", choices=["fetch", "kitchen", "maze"])
+    p.add_argument("--demos", type=int, default=50)
+    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--eval-episodes", type=int, default=eval_episodes)
+    p.add_argument("--seed", type=int, default=1000, help="training seed and first evaluation seed")
+    p.add_argument("--work", type=Path, default=Path("outputs") / name)
+    p.add_argument("--out", type=Path, default=Path("results") / name)

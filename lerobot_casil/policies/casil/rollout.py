@@ -1,0 +1,92 @@
+"""What CasIL remembers between `select_action` calls, and the run-time steering commands that change it.
+
+At each step every env of the batch either continues its active skill (the low level acts on that skill's
+history) or, when the skill has ended, asks the cognition generator (or a commanded skill) for the next one.
+A skill ends when the low level predicts fewer than `termination_threshold` steps left, or when it has run
+`max_duration_factor` times the duration the generator predicted for it.
+"""
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class SkillCommand:
+    """A steering command: run `skills` (texts or 0-based prior indices) at once (`"now"`: the active skill is
+    cut short, then the generator takes over again) or at the next skill boundaries, in order (`"order"`: an
+    empty list hands control back to the generator). `env_index` None: every env of the batch."""
+
+    kind: Literal["now", "order"]
+    skills: list[int | str]
+    env_index: int | None = None
+
+
+@dataclass
+class RolloutState:
+    """One row per environment."""
+
+    option: Tensor  # (B,) active option id
+    chain: Tensor  # (B,) number of skills started so far (the option chain's length)
+    elapsed: Tensor  # (B,) steps spent in the active skill
+    duration: Tensor  # (B,) the generator's predicted duration H of the active skill
+    need_new: Tensor  # (B,) bool: call the generator before the next action
+    history: Tensor  # (B, W, d) encoded observations of the active skill (right-aligned)
+    history_len: Tensor  # (B,) valid entries at the right end of `history`
+    task: Tensor  # (B,) task id
+    option_emb: Tensor  # (V, d) option embeddings (recomputed only when the weights change)
+    commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
+    queries: Tensor  # (B, K+1, d) the generator's chain queries for each env's task
+    first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
+    slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
+
+    @classmethod
+    def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, task_queries: Tensor,
+              commanded: list[list[int]]) -> "RolloutState":
+        """The state at an episode's first step: no skill yet, so every env asks for one."""
+        b, dev = task.shape[0], task.device
+        zeros = torch.zeros(b, dtype=torch.long, device=dev)
+        return cls(
+            option=zeros.clone(),
+            chain=zeros.clone(),
+            elapsed=zeros.clone(),
+            duration=torch.ones(b, device=dev),
+            need_new=torch.ones(b, dtype=torch.bool, device=dev),
+            history=torch.zeros(b, window, dim, device=dev),
+            history_len=zeros.clone(),
+            task=task,
+            option_emb=option_emb,
+            commanded=commanded,
+            queries=task_queries[task],
+            first=torch.zeros(b, dim, device=dev),
+            slot_age=torch.arange(window - 1, -1, -1, device=dev),
+        )
+
+    def apply(self, command: SkillCommand, resolve) -> None:
+        """Apply one command; `resolve(task id, skill)` gives the option id (and raises for an unknown skill,
+        before anything changes)."""
+        rows = range(len(self.commanded)) if command.env_index is None else [command.env_index]
+        resolved = {i: [resolve(int(self.task[i]), x) for x in command.skills] for i in rows}  # may raise
+        for i, ids in resolved.items():
+            if command.kind == "now":
+                self.commanded[i] = ids + self.commanded[i]
+                self.need_new[i] = True
+            else:
+                self.commanded[i] = ids
+
+    def pop_commanded(self, rows: list[int], chosen: Tensor) -> Tensor:
+        """`chosen` (the generator's options for `rows`) with each row's next commanded skill, if any, instead."""
+        for j, i in enumerate(rows):
+            if self.commanded[i]:
+                chosen[j] = self.commanded[i].pop(0)
+        return chosen
+
+    def skill_ended(self, remaining: Tensor, num_skills: Tensor, threshold: float, max_duration_factor: float) -> Tensor:
+        """(B,) bool: the active skill is over and another one follows (of the prior, or commanded)."""
+        has_next = self.chain < num_skills
+        if any(self.commanded):  # commanded skills may go beyond the prior's K
+            has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
+        done = (remaining < threshold) | (self.elapsed >= max_duration_factor * self.duration)
+        return has_next & done

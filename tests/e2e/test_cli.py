@@ -1,0 +1,170 @@
+"""End to end through LeRobot's own CLIs, in subprocesses, offline: train -> checkpoint -> resume -> eval."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run(args, timeout=600):
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    out = subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=env)
+    assert out.returncode == 0, f"{args[0]} failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
+    return out
+
+
+def train_args(fetch_dataset):
+    return [
+        f"--dataset.root={fetch_dataset}",
+        "--dataset.repo_id=local/casil_fetch",
+        "--batch_size=16",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        "--log_freq=10",
+        "--save_freq=20",
+        "--policy.type=casil",
+        "--policy.text_encoder=hashing",
+    ]
+
+
+@pytest.fixture(scope="module")
+def train_run(fetch_dataset, tmp_path_factory):
+    out_dir = tmp_path_factory.mktemp("train") / "casil"
+    run([str(BIN / "lerobot-train"), f"--output_dir={out_dir}", "--steps=20", *train_args(fetch_dataset)])
+    return out_dir
+
+
+def test_two_runs_with_the_same_seed_give_identical_weights(train_run, fetch_dataset, tmp_path):
+    from safetensors.torch import load_file
+
+    run([str(BIN / "lerobot-train"), f"--output_dir={tmp_path / 'again'}", "--steps=20", *train_args(fetch_dataset)])
+    first = load_file(train_run / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
+    again = load_file(tmp_path / "again" / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
+    assert first.keys() == again.keys()
+    assert all((first[k] == again[k]).all() for k in first)  # bit-identical on CPU
+
+
+def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
+    """A run stopped at step 5 and resumed reaches step 10 with exactly the weights of an uninterrupted run:
+    weights, optimizer, scheduler and data order all come back from the checkpoint.
+
+    Two deviations of LeRobot 0.6.1's loop (not of the policy) are kept out, and documented in the README:
+    dropout (and every other random per-sample choice) is off, because the loop restores the global RNG
+    *before* the DataLoader iterator draws its base seed from it, so a resumed run's random stream is one draw ahead (dropout masks differ; weights then differ
+    ~1e-3 after a few steps); and the stop is inside the first epoch, because in a later epoch accelerate's
+    DataLoaderShard.__iter__ calls set_epoch(0), overriding the epoch LeRobot restored, so the rest of that
+    epoch replays epoch 0's sample order."""
+    from safetensors.torch import load_file
+
+    whole = tmp_path / "whole"
+    # Every random per-sample choice of training off (dropout, chain dropout, the termination overshoot's pick).
+    deterministic = ["--policy.dropout=0", "--policy.chain_dropout=0", "--policy.termination_overshoot=0",
+                     "--save_freq=5"]
+    run([str(BIN / "lerobot-train"), f"--output_dir={whole}", "--steps=10", *train_args(fetch_dataset), *deterministic])
+    # The interrupted run: the same folder as it was after step 5 (its last checkpoint 000005).
+    resumed = tmp_path / "resumed"
+    shutil.copytree(whole, resumed, symlinks=True)
+    shutil.rmtree(resumed / "checkpoints" / "000010")
+    (resumed / "checkpoints" / "last").unlink()
+    (resumed / "checkpoints" / "last").symlink_to("000005")
+    cfg = resumed / "checkpoints" / "000005" / "pretrained_model" / "train_config.json"
+    cfg.write_text(json.dumps({**json.loads(cfg.read_text()), "output_dir": str(resumed)}))
+    out = run([str(BIN / "lerobot-train"), f"--config_path={cfg}", "--resume=true"])
+    assert "Resuming data order at epoch 0, sample 80" in out.stdout + out.stderr
+    a = load_file(whole / "checkpoints" / "000010" / "pretrained_model" / "model.safetensors")
+    b = load_file(resumed / "checkpoints" / "000010" / "pretrained_model" / "model.safetensors")
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
+
+
+def test_two_process_training_through_accelerate(fetch_dataset, tmp_path):
+    """LeRobot's multi-process path (accelerate + DistributedDataParallel, here over gloo on the CPU) trains
+    CasIL: two ranks of batch 8, one checkpoint written by the main process, a falling loss."""
+    import re
+
+    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
+
+    out_dir = tmp_path / "ddp"
+    launch = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
+              "--mixed_precision", "no", "--dynamo_backend", "no", str(BIN / "lerobot-train")]  # fmt: skip
+    args = [a for a in train_args(fetch_dataset) if not a.startswith(("--batch_size", "--log_freq"))]
+    out = run([*launch, f"--output_dir={out_dir}", "--steps=20", "--batch_size=8", "--log_freq=5", *args])
+    log = out.stdout + out.stderr
+    assert "Effective batch size: 8 x 2 = 16" in log
+    losses = [float(v) for v in re.findall(r"step:\S+ .*? loss:([0-9.]+)", log)]
+    assert len(losses) == 4 and losses[-1] < losses[0], losses
+    assert sorted(p.name for p in (out_dir / "checkpoints").iterdir()) == ["000020", "last"]
+    policy = CasILPolicy.from_pretrained(out_dir / "checkpoints" / "last" / "pretrained_model")
+    assert all(p.isfinite().all() for p in policy.parameters())
+
+
+def test_train_writes_a_complete_checkpoint(train_run):
+    ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
+    for name in ("config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json"):
+        assert (ckpt / name).is_file(), name
+    config = json.loads((ckpt / "config.json").read_text())
+    assert config["type"] == "casil"
+    assert config["task_priors"]["Pick up the block and place it at the target."][0] == "Move the gripper above the block."
+
+
+def test_resume_continues_from_the_checkpoint(train_run):
+    cfg = train_run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    out = run([str(BIN / "lerobot-train"), f"--config_path={cfg}", "--resume=true", "--steps=40"])
+    assert (train_run / "checkpoints" / "000040").is_dir(), out.stderr[-2000:]
+    assert "step:30" in out.stderr + out.stdout or "step:40" in out.stderr + out.stdout
+
+
+def test_eval_reports_a_success_rate(train_run, tmp_path):
+    ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
+         "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={tmp_path}"])
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+    assert info["overall"]["n_episodes"] == 2
+
+
+@pytest.mark.parametrize("policy_type", ["bc", "hbc"])
+def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fetch_dataset, tmp_path):
+    out_dir = tmp_path / policy_type
+    config = REPO / "configs" / "policy" / f"{policy_type}.json"
+    run([str(BIN / "lerobot-train"), f"--config_path={config}", f"--output_dir={out_dir}",
+         f"--dataset.root={fetch_dataset}", "--dataset.repo_id=local/casil_fetch", "--steps=10", "--save_freq=10",
+         "--log_freq=5", "--batch_size=8"])
+    ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["type"] == policy_type
+    run([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=20"])
+    assert (out_dir / "checkpoints" / "000020").is_dir()
+    eval_dir = tmp_path / "eval"
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
+         "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={eval_dir}"])
+    assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
+
+
+@pytest.mark.parametrize("env_name", ["kitchen", "maze"])
+def test_lerobot_eval_runs_a_trained_policy_on_every_benchmark_env(env_name, tmp_path):
+    from support.policies import make_any, train_steps
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.bench.collect import collect
+
+    root = tmp_path / "data"
+    collect(env_name, 2, root, f"local/casil_{env_name}", seed=3, progress=False)
+    policy, meta = make_any("bc", root, history_length=4)
+    train_steps(policy, meta, root, steps=3, batch_size=8)
+    ckpt = tmp_path / "ckpt"
+    policy.save_pretrained(ckpt)
+    for processor in make_pre_post_processors(policy.config, dataset_stats=meta.stats):
+        processor.save_pretrained(ckpt)
+    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env_name}", "--env.episode_length=20",
+         "--eval.n_episodes=2", "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={tmp_path / 'eval'}"])
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0

@@ -1,0 +1,1 @@
+"""Test helpers (importable as `support`: pyproject.toml puts tests/ on pytest's path)."""

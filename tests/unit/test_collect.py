@@ -1,0 +1,181 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_casil.alignment.scoring import PHASES_FILENAME
+from lerobot_casil.bench.collect import ENVS, collect
+from lerobot_casil.bench.envs.fetch import FETCH_PRIORS, FETCH_TASK
+from lerobot_casil.bench.envs.kitchen import KITCHEN_PRIORS, KITCHEN_TASK
+from lerobot_casil.bench.envs.maze import MAZE_PRIORS, MAZE_TASK
+from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors
+
+REPO = Path(__file__).resolve().parents[2]
+# env -> (state dim, environment-state dim, action dim, task, priors)
+EXPECTED = {
+    "fetch": (10, 18, 4, FETCH_TASK, FETCH_PRIORS),
+    "kitchen": (18, 21, 9, KITCHEN_TASK, KITCHEN_PRIORS),
+    "maze": (4, 8, 2, MAZE_TASK, MAZE_PRIORS),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(EXPECTED))
+def two_episodes(request, tmp_path_factory):
+    env = request.param
+    root = tmp_path_factory.mktemp("collect") / f"{env}2"
+    summary = collect(env, 2, root, f"local/{env}2", seed=5, progress=False)
+    return env, root, summary
+
+
+def test_collected_dataset_loads_with_features_task_priors_and_phases(two_episodes):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    env, root, summary = two_episodes
+    state_dim, env_dim, action_dim, task, priors = EXPECTED[env]
+    ds = LeRobotDataset(f"local/{env}2", root=root)
+    assert ds.num_episodes == 2
+    shapes = [("observation.state", state_dim), ("observation.environment_state", env_dim), ("action", action_dim)]
+    for key, dim in shapes:
+        assert tuple(ds.meta.features[key]["shape"]) == (dim,)
+    assert ds[0]["task"] == task
+    assert load_task_priors(root / DATASET_PRIORS_DIRNAME, [task]) == {task: priors}
+    phases = json.loads((root / PHASES_FILENAME).read_text())
+    lengths = [int(x) for x in ds.meta.episodes["length"]]
+    assert [len(phases[str(i)]) for i in range(2)] == lengths
+    for i in range(2):
+        p = np.array(phases[str(i)])
+        # every skill, in order, each phase a contiguous run
+        assert p[0] == 0 and np.all(np.diff(p) >= 0) and p[-1] == len(priors) - 1
+        assert set(np.diff(p).tolist()) <= {0, 1}
+    assert summary["rejection_rate"] < 0.5
+
+
+@pytest.mark.parametrize("env", sorted(ENVS))
+def test_the_repo_keeps_the_canonical_prior_file_of_every_env(env):
+    task, priors = EXPECTED[env][3:]
+    assert load_task_priors(REPO / "configs" / "priors", [task])[task] == priors
+
+
+def test_same_arguments_give_the_same_data(two_episodes, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    env, root, _ = two_episodes
+    collect(env, 2, tmp_path / "again", f"local/{env}2", seed=5, progress=False)
+    a = LeRobotDataset(f"local/{env}2", root=root)
+    b = LeRobotDataset(f"local/{env}2", root=tmp_path / "again")
+    assert len(a) == len(b)
+    assert np.array_equal(
+        np.stack([a[i]["action"].numpy() for i in range(len(a))]),
+        np.stack([b[i]["action"].numpy() for i in range(len(b))]),
+    )
+
+
+def test_collect_refuses_a_non_empty_folder(tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "file").write_text("keep me")
+    with pytest.raises(FileExistsError, match="not empty"):
+        collect("fetch", 1, tmp_path / "x", "local/x", progress=False)
+    assert (tmp_path / "x" / "file").read_text() == "keep me"
+
+
+def test_failed_collection_leaves_nothing(tmp_path, monkeypatch):
+    import lerobot_casil.bench.collect as mod
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod, "rollout_expert", boom)
+    with pytest.raises(KeyboardInterrupt):
+        collect("fetch", 1, tmp_path / "ds", "local/x", progress=False)
+    assert not (tmp_path / "ds").exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos"])
+@pytest.mark.parametrize("env_type", ["casil_fetch", "casil_kitchen", "casil_maze"])
+def test_env_passes_gymnasium_checker_and_renders(env_type, obs_type):
+    from gymnasium.utils.env_checker import check_env
+    from lerobot.envs.configs import EnvConfig
+
+    import lerobot_casil  # noqa: F401  (registers the env types)
+
+    config = EnvConfig.get_choice_class(env_type)(obs_type=obs_type, image_size=32)
+    env = config.make_one()
+    check_env(env, skip_render_check=True)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.flags["C_CONTIGUOUS"]
+    obs, info = env.reset(seed=0)
+    assert set(obs) == set(config.features) - {"action"} and info["is_success"] is False
+    assert env.task  # the goal text LeRobot reads
+    env.close()
+
+
+@pytest.mark.parametrize("env_name", ["kitchen", "maze"])
+def test_summed_reward_is_the_subtasks_completed(env_name):
+    """lerobot-eval reports the summed reward, so it must be the partial credit the benchmark tables show."""
+    spec = ENVS[env_name](False, 96, 0.0, 0)
+    env, expert = spec.make_env(), spec.make_expert()
+    env.push_prob = 0.05  # perturbed, so that some runs may leave subtasks undone
+    obs, info = env.reset(seed=1234)
+    expert.reset()
+    total, done = 0.0, False
+    while not done:
+        action, _ = expert.act(env.raw_obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert reward in (0.0, 1.0)
+        total += reward
+        done = terminated or truncated
+    env.close()
+    assert total == info["subtasks_completed"] > 0
+
+
+def test_kitchen_orders_give_one_task_and_prior_file_per_order_in_that_order(tmp_path):
+    """--orders: episodes cycle through the orders, each under its order's task string and prior file, and the
+    expert completes the subtasks in that order (its phases are positions in the episode's prior)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_casil.bench.envs.kitchen import kitchen_task
+
+    orders = [[0, 1, 2, 3], [2, 3, 0, 1]]
+    root = tmp_path / "orders"
+    summary = collect("kitchen", 2, root, "local/orders", orders=orders, episode_length=360, progress=False)
+    tasks = [kitchen_task(o)[0] for o in orders]
+    assert tasks[0] == KITCHEN_TASK and summary["tasks"] == tasks
+    ds = LeRobotDataset("local/orders", root=root)
+    episode_tasks = [ds[int(ds.meta.episodes["dataset_from_index"][i])]["task"] for i in range(2)]
+    assert episode_tasks == tasks
+    priors = load_task_priors(root / DATASET_PRIORS_DIRNAME, tasks)
+    assert priors[tasks[1]] == [KITCHEN_PRIORS[i] for i in orders[1]]
+    phases = json.loads((root / PHASES_FILENAME).read_text())["1"]
+    assert phases[0] == 0 and phases[-1] == 3 and np.all(np.diff(phases) >= 0)
+
+
+def test_kitchen_order_reaches_the_subtasks_in_the_commanded_order():
+    spec = ENVS["kitchen"](False, 96, 0.0, 0)
+    env = spec.make_env(max_episode_steps=360)
+    expert = spec.make_expert([3, 1, 2, 0])
+    env.reset(seed=7)
+    done = False
+    while not done:
+        action, _ = expert.act(env.raw_obs)
+        _, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    env.close()
+    assert env.completed == ["slide cabinet", "kettle", "light switch", "microwave"]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"env_name": "fetch", "orders": [[0, 1, 2, 3]]}, "only for envs whose subtasks"),
+        ({"env_name": "kitchen", "orders": [[0, 1, 2]]}, "each of the subtasks 0..3 once"),
+        ({"env_name": "kitchen", "orders": [[0, 1, 1, 3]]}, "each of the subtasks 0..3 once"),
+        ({"env_name": "kitchen", "episode_length": 0}, "--episode-length must be at least 1"),
+    ],
+)
+def test_bad_orders_raise_before_anything_is_written(tmp_path, kwargs, match):
+    root = tmp_path / "bad"
+    with pytest.raises(ValueError, match=match):
+        collect(num_episodes=1, root=root, repo_id="local/bad", progress=False, **kwargs)
+    assert not root.exists() and not list(tmp_path.iterdir())
