@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .monotonic import AlignmentError, resegment
-from .registry import register_aligner
+from .registry import SettinglessAligner, register_aligner
 from .uniform import uniform_starts
 
 
@@ -54,14 +54,8 @@ def hmm_align(
 
 
 @register_aligner
-class HMMAligner:
+class HMMAligner(SettinglessAligner):
     name = "hmm"
-
-    def __init__(self, root, features, options):
-        pass
-
-    def cache_settings(self, episode_ids):
-        return {}
 
     def align(self, task, skills):
         return hmm_align(task.frames, len(skills))

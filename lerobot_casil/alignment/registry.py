@@ -63,6 +63,18 @@ class Aligner(Protocol):
         ...
 
 
+class SettinglessAligner:
+    """Base for an aligner that reads nothing but the numeric columns and takes no settings."""
+
+    name: ClassVar[str]
+
+    def __init__(self, root: Path, features: dict, options: AlignmentOptions) -> None:
+        pass
+
+    def cache_settings(self, episode_ids: list[int]) -> dict:
+        return {}
+
+
 ALIGNER_TYPES: dict[str, type[Aligner]] = {}
 
 

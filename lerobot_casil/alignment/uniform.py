@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .monotonic import AlignmentError, starts_to_labels
-from .registry import register_aligner
+from .registry import SettinglessAligner, register_aligner
 
 
 def uniform_starts(length: int, num_skills: int) -> np.ndarray:
@@ -25,14 +25,8 @@ def uniform_align(episodes: list[np.ndarray], num_skills: int) -> tuple[list[np.
 
 
 @register_aligner
-class UniformAligner:
+class UniformAligner(SettinglessAligner):
     name = "uniform"
-
-    def __init__(self, root, features, options):
-        pass
-
-    def cache_settings(self, episode_ids):
-        return {}
 
     def align(self, task, skills):
         return uniform_align(task.frames, len(skills))

@@ -29,6 +29,7 @@ import json
 import os
 import platform
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -167,7 +168,7 @@ def write_outputs(rows: list[dict], args) -> None:
         f"Success rate (%) over {args.eval_episodes} evaluation episodes (lerobot-eval seeds from {args.eval_seed}), "
         f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method; state-only observations; "
         f"{machine}. Kitchen and maze cells also give the mean subtasks completed (of 4). "
-        f"Made by `benchmarks/benchmark.py{' --preset ' + args.preset if args.preset else ''}`.",
+        f"Made by `benchmarks/benchmark.py {' '.join(args.argv)}`.",
         "",
         "| method | " + " | ".join(f"{e}, {d} demos" for e, d in cols) + " |",
         "|---|" + "---|" * len(cols),
@@ -226,6 +227,7 @@ def main(argv=None):
     p.add_argument("--out", type=Path, default=Path("results/benchmark"))
     p.add_argument("--keep-checkpoints", action="store_true")
     args = p.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what made the tables, written beside them
     quiet_library_output(log)
     defaults = PRESETS[args.preset or "quick"]
     for key, value in defaults.items():

@@ -32,11 +32,18 @@ def logger(tag: str):
 
 
 def quiet_library_output(log) -> None:
-    """Keep this process's console to the job's own progress: no `datasets` "Map" bar per episode, and
-    LeRobot's torchcodec traceback (FFmpeg libraries missing, so it decodes video with pyav) said once, briefly."""
+    """Keep this process's console to the job's own progress: no `datasets` "Map" bar per episode, no notice
+    about gymnasium-robotics' Adroit envs, and LeRobot's torchcodec traceback (FFmpeg libraries missing, so it
+    decodes video with pyav) said once, briefly."""
     import datasets
 
     datasets.disable_progress_bars()
+    try:  # gymnasium-robotics prints a notice about its Adroit envs (not used here) when it is imported
+        from farama_notifications import notifications
+
+        notifications.pop("gymnasium_robotics", None)
+    except ImportError:
+        pass
 
     class _Torchcodec(logging.Filter):
         said = False
@@ -81,18 +88,21 @@ def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 
         proc = subprocess.Popen(cmd, cwd=REPO, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, errors="replace")
         for line in proc.stdout:
+            logged = TRAIN_LOSS.search(line)  # a log line can follow a bar update on the same line
+            if logged:
+                loss = logged.group(1)
             bar = PROGRESS_BAR.search(line)
-            if bar is None:
+            if bar is None or logged:
                 f.write(line)
-                if m := TRAIN_LOSS.search(line):
-                    loss = m.group(1)
+            if bar is None:
                 continue
             done, total = int(bar.group(2)), int(bar.group(3))
             now = time.monotonic()
             if done != last_done and (now - last_print >= progress_every_s or done == total):
                 extra = f", loss {loss}" if loss and bar.group(1) == "Training" else ""
                 log(f"  {what[bar.group(1)]} {done}/{total}, {bar.group(4)} elapsed, ETA {bar.group(5)}{extra}")
-                f.write(line)
+                if not logged:
+                    f.write(line)
                 last_print, last_done = now, done
         returncode = proc.wait()
     if returncode != 0:

@@ -22,7 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from lerobot_casil.alignment import ALIGNERS, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS, align_dataset, load_episode_arrays
+from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS, align_dataset, load_episode_arrays
 from lerobot_casil.alignment.report import write_report
 from lerobot_casil.alignment.scoring import PHASES_FILENAME, expert_phase_alignment, read_expert_phases
 from lerobot_casil.alignment.subtasks import subtask_rows, write_subtask_annotations
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--priors", type=Path, default=None, help=f"prior file or folder (default <root>/{DATASET_PRIORS_DIRNAME})"
     )
-    p.add_argument("--aligner", default="controller_em", choices=[a for a in ALIGNERS if a != "annotations"])
+    p.add_argument("--aligner", default="controller_em", choices=[a for a in ALIGNER_TYPES if a != "annotations"])
     p.add_argument("--alignment-model", default=DEFAULT_CLIP_MODEL, help="CLIP-style model of the clip aligner")
     p.add_argument("--camera", default=None, help="image feature of the clip aligner (default: first camera)")
     p.add_argument("--text-encoder", default=MINILM_ID, help=f"text model, or {HASHING_ENCODER!r}")

@@ -250,3 +250,35 @@ def test_boundary_search_keeps_every_skill_above_the_length_floor():
     floored, _ = _boundary_search(model, equal, None, min_fraction=1 / 3)
     assert np.mean([st[1] for st in free]) < 5
     assert 10 <= np.mean([st[1] for st in floored]) < 30
+
+
+def test_a_registered_aligner_is_what_align_dataset_runs_and_names_cannot_clash(fetch_dataset, monkeypatch):
+    """The Aligner interface is the only way align_dataset reaches an aligner: one registered here gets each
+    task's episodes and skills, and its segmentation is the result; a second aligner under a taken name is
+    refused."""
+    from lerobot_casil.alignment import registry
+    from lerobot_casil.alignment.uniform import uniform_align
+
+    monkeypatch.setattr(registry, "ALIGNER_TYPES", dict(registry.ALIGNER_TYPES))
+    seen = []
+
+    @registry.register_aligner
+    class LastFramesAligner(registry.SettinglessAligner):  # every skill but the first gets one frame at the end
+        name = "test_last_frames"
+
+        def align(self, task, skills):
+            seen.append((list(task.episode_ids), list(skills)))
+            k = len(skills)
+            starts = [np.r_[0, np.arange(len(x) - k + 1, len(x))] for x in task.frames]
+            return starts, uniform_align(task.frames, k)[1]
+
+    meta, tasks = _meta(fetch_dataset)
+    priors = {tasks[0]: ["A.", "B.", "C."]}
+    result = align_dataset(fetch_dataset, meta.features, tasks, priors, aligner="test_last_frames", use_cache=False)
+    assert seen == [(sorted(result.starts), ["A.", "B.", "C."])]
+    assert all(s == [0, n - 2, n - 1] for s, n in ((result.starts[e], result.lengths[e]) for e in result.starts))
+    with pytest.raises(ValueError, match="already registered"):
+
+        @registry.register_aligner
+        class Clash(registry.SettinglessAligner):
+            name = "hmm"

@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass, field
 
-from lerobot_casil.alignment import ALIGNERS, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS
+from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
 from lerobot_casil.priors import skill_index
@@ -104,8 +104,8 @@ class CasILConfig(CommonPolicyConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.aligner not in ALIGNERS:
-            raise ValueError(f"aligner must be one of {ALIGNERS}, got {self.aligner!r}")
+        if self.aligner not in ALIGNER_TYPES:  # the registry, so an aligner registered by other code counts too
+            raise ValueError(f"aligner must be one of {tuple(ALIGNER_TYPES)}, got {self.aligner!r}")
         if self.alignment_neighbours < 0:
             raise ValueError(f"alignment_neighbours must be >= 0 (0: no refinement), got {self.alignment_neighbours}")
         if self.cognition_weight < 0:
