@@ -13,7 +13,9 @@ Each (method, setting) cell runs in its own Python process, so its peak memory (
    dataset's statistics and LeRobot's pre/post-processors;
 2. training throughput: `--train-steps` optimizer steps at the config's batch size (32) through LeRobot's
    dataset with the policy's delta timestamps (`num_workers=0`, as the benchmark uses), after 3 warm-up steps;
-   data time (loading + preprocessing) and compute time (forward, backward, Adam) are timed separately;
+   data time (loading + preprocessing, and the in-memory history gather of `history_from_memory`) and compute
+   time (forward, backward, Adam) are timed separately; `<method>_disk_history` is the same policy with
+   LeRobot loading the history windows (`history_from_memory=false`);
 3. `select_action` latency at batch 1, as in a control loop: the dataset's own episodes replayed in order
    (the same observations for every method; `reset()` at every episode start; from the start again if the
    dataset is shorter), `--latency-steps` steps after
@@ -58,6 +60,11 @@ METHODS = {
     "act_closed_loop": ("ACT (defaults, n_action_steps=1)", "act_default", {"n_action_steps": 1}),
     "act_cpu": ("ACT (CPU-sized, chunk 20)", "act", {}),
     "diffusion": ("Diffusion Policy (defaults)", "diffusion_default", {}),
+    # The same policies with LeRobot loading each sample's history window itself (delta_timestamps), as
+    # before history_from_memory: the "before" rows of the data-path comparison.
+    "casil_disk_history": ("CasIL, windows loaded by LeRobot", "casil", {"history_from_memory": False}),
+    "bc_disk_history": ("BC, windows loaded by LeRobot", "bc", {"history_from_memory": False}),
+    "hbc_disk_history": ("H-BC, windows loaded by LeRobot", "hbc", {"history_from_memory": False}),
 }
 # Diffusion Policy's defaults take ~35 s per chunk (100 denoising steps of a 250 M-parameter U-Net) and ~12 s
 # per training step at batch 32 on 2 CPU cores, so its cell is capped: 4 chunk recomputations, 5 timed steps.
@@ -125,6 +132,7 @@ def measure_cell(method: str, root: Path, args) -> dict:
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     import lerobot_casil  # noqa: F401  (registers the policy types)
+    from lerobot_casil.policies.common.history import with_history
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -151,6 +159,8 @@ def measure_cell(method: str, root: Path, args) -> dict:
             it = iter(loader)
             batch = next(it)
         batch = pre(batch)
+        if getattr(cfg, "history_from_memory", False):  # the window gather is data time too
+            batch = with_history(policy._frames, batch)
         t1 = time.perf_counter()
         loss, _ = policy.forward(batch)
         loss.backward()
@@ -283,6 +293,19 @@ def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | Non
                 f"| {p['p50'] / budget * 100:.2f} % | {c['train_samples_per_s']:.1f} "
                 f"| {c['train_compute_samples_per_s']:.1f} | {c['peak_rss_mb']:.0f} | {c['checkpoint_mb']:.1f} |"
             )
+        lines += [
+            "",
+            f"Training steps, {setting}: where a step's time goes (data = LeRobot's loading + preprocessing + the "
+            "in-memory history gather; compute = forward, backward, Adam)",
+            "",
+            "| method | train samples/s | data ms/step | compute ms/step | data share | compute share | peak RSS MB |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for c in rows:
+            data, compute = 1e3 * c["train_data_s_per_step"], 1e3 * c["train_compute_s_per_step"]
+            lines.append(f"| {c['label']} | {c['train_samples_per_s']:.1f} | {data:.1f} | {compute:.1f} "
+                         f"| {100 * data / (data + compute):.0f} % | {100 * compute / (data + compute):.0f} % "
+                         f"| {c['peak_rss_mb']:.0f} |")
     if costs:
         lines += ["", "## Alignment cost (controller_em, 4 skills, 10 synthetic episodes per length)", "",
                   "| T | seconds per episode | us per frame x skill |", "|---|---|---|"]

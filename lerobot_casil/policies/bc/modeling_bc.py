@@ -12,6 +12,7 @@ from torch import Tensor, nn
 
 from lerobot_casil.policies.bc.configuration_bc import BCConfig
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.sequence import (
     CausalStepTransformer,
     masked_action_loss,
@@ -46,6 +47,7 @@ class BCPolicy(PreTrainedPolicy):
         self.action_head = nn.Linear(d, config.action_feature.shape[0])
         self.register_buffer("slot_steps", torch.arange(w), persistent=False)
         self._task_ids = TaskResolver(config.tasks, "BC")
+        self._frames = training_frame_memory(config, dataset_meta)
         self.reset()
 
     def get_optim_params(self) -> dict:
@@ -57,6 +59,7 @@ class BCPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         w = self.config.history_length
+        batch = with_history(self._frames, batch)
         target = batch[ACTION]
         b = target.shape[0]
         target = target.reshape(b, w, -1)

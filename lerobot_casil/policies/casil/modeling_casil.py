@@ -42,6 +42,7 @@ from lerobot_casil.policies.casil.rollout import RolloutState, SkillCommand
 from lerobot_casil.policies.casil.skill_policy import SkillPolicy
 from lerobot_casil.policies.casil.targets import FrameTargets, SkillWindows
 from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.history import FrameMemory, training_frame_memory, with_history
 from lerobot_casil.policies.common.sequence import masked_action_loss, push_history, window_validity
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 from lerobot_casil.priors import (
@@ -103,6 +104,7 @@ class CasILPolicy(PreTrainedPolicy):
         self.register_buffer("window_offsets", torch.arange(1 - config.history_length, 1), persistent=False)
 
         self.targets: FrameTargets | None = None  # the training dataset's aligned per-frame targets
+        self._frames: FrameMemory | None = None  # its frames, for the history windows (history_from_memory)
         if dataset_meta is not None:
             self.attach_dataset(dataset_meta)
         self._task_ids = TaskResolver(self.tasks, "CasIL")
@@ -172,6 +174,7 @@ class CasILPolicy(PreTrainedPolicy):
         self.targets = FrameTargets(alignment, dataset_meta, self.tasks, self.task_option_ids).to(
             self.task_option_ids.device
         )
+        self._frames = training_frame_memory(self.config, dataset_meta)
 
     def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
@@ -225,6 +228,7 @@ class CasILPolicy(PreTrainedPolicy):
         if self.targets is None:
             raise RuntimeError("This CasIL policy was created without its training dataset; it cannot compute a loss.")
         cfg = self.config
+        batch = with_history(self._frames, batch)
         index = batch["index"].long().view(-1)
         b = index.shape[0]
         in_window = window_validity(batch, b, cfg.history_length, index.device)
@@ -248,6 +252,7 @@ class CasILPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg = self.config
+        batch = with_history(self._frames, batch)  # (the cognition pass would do it too; the loss needs it)
         p = self._cognition_pass(batch, chain_dropout=cfg.chain_dropout if self.training else 0.0)
         w, b = p.windows, p.windows.option.shape[0]
         cognition_loss = F.cross_entropy(p.logits, w.option)

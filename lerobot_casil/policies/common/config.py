@@ -16,6 +16,13 @@ class CommonPolicyConfig(PreTrainedConfig):
     Args:
         history_length: Steps of observation (and action) history each training sample carries: the current
             step plus `history_length - 1` earlier ones. Each policy documents how it uses them.
+        history_from_memory: Training only. True: LeRobot's dataset delivers the current frame only and the
+            policy gathers each sample's history window from the training dataset's frames kept in memory
+            (`lerobot_casil.policies.common.history`): the same batches, without decoding W frames per sample.
+            False: LeRobot loads the windows itself (`delta_timestamps`); needed with LeRobot's image
+            augmentation, which the in-memory windows do not see.
+        history_memory_limit_gb: The most memory `history_from_memory` may use (frames x numeric dims x 4
+            bytes + frames x pixels per camera); a larger dataset is a clear error at the start of training.
         dim_model: Width of every token and hidden layer.
         n_heads: Attention heads of the transformers.
         n_layers: Layers of each transformer (or MLP, for H-BC).
@@ -31,6 +38,8 @@ class CommonPolicyConfig(PreTrainedConfig):
 
     n_obs_steps: int = 1
     history_length: int = 8
+    history_from_memory: bool = True
+    history_memory_limit_gb: float = 8.0
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -66,6 +75,8 @@ class CommonPolicyConfig(PreTrainedConfig):
             raise ValueError(f"{name} reads its history through `history_length`; n_obs_steps must be 1.")
         if self.dim_model % self.n_heads != 0:
             raise ValueError(f"{name}: dim_model ({self.dim_model}) must be divisible by n_heads ({self.n_heads})")
+        if self.history_memory_limit_gb <= 0:
+            raise ValueError(f"{name}: history_memory_limit_gb must be > 0, got {self.history_memory_limit_gb}")
         if self.n_layers < 1:
             raise ValueError(f"{name}: n_layers must be >= 1, got {self.n_layers}")
         if self.action_loss not in ("mse", "l1"):
@@ -100,12 +111,13 @@ class CommonPolicyConfig(PreTrainedConfig):
         )
 
     @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.history_length, 1))
+    def observation_delta_indices(self) -> list[int] | None:
+        """None with `history_from_memory`: the policy gathers the window itself (current frame only)."""
+        return None if self.history_from_memory else list(range(1 - self.history_length, 1))
 
     @property
-    def action_delta_indices(self) -> list[int]:
-        return list(range(1 - self.history_length, 1))
+    def action_delta_indices(self) -> list[int] | None:
+        return None if self.history_from_memory else list(range(1 - self.history_length, 1))
 
     @property
     def reward_delta_indices(self) -> None:

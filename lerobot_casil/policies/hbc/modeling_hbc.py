@@ -28,6 +28,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.sequence import window_validity
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
@@ -85,6 +86,7 @@ class HBCPolicy(PreTrainedPolicy):
             ):
                 starts[int(ep)] = int(start)
             self.register_buffer("_episode_from_index", starts, persistent=False)
+        self._frames = training_frame_memory(config, dataset_meta)
         self.reset()
 
     def _read_dataset(self, dataset_meta) -> None:
@@ -135,6 +137,7 @@ class HBCPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg = self.config
         k, w = cfg.num_options, cfg.history_length
+        batch = with_history(self._frames, batch)
         target = batch[ACTION]
         b, device = target.shape[0], target.device
         target = target.reshape(b, w, -1)
