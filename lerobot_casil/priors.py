@@ -9,7 +9,10 @@ File format (UTF-8 text):
     Carry the block to the target.
     Hold the block at the target.
 
-Each non-comment line is one skill, in the order a person would do them.
+Each non-comment line is one skill, in the order a person would do them. Files as editors write them are
+read as meant: a UTF-8 byte-order mark, UTF-16 with a byte-order mark, CRLF line ends, Unicode spaces and
+zero-width characters are handled, and list markers at the start of a line (``1.``, ``1)``, ``-``, ``*``,
+``•``) are stripped, with one warning per file, so that they do not become part of the skill text.
 
 Matching a prior file to a dataset task string (the LeRobotDataset ``task``, CasIL's goal G):
 
@@ -25,6 +28,7 @@ Skills with the same text (after whitespace normalisation) in different tasks sh
 
 from __future__ import annotations
 
+import codecs
 import logging
 import re
 from dataclasses import dataclass
@@ -33,6 +37,8 @@ from pathlib import Path
 logger = logging.getLogger(__name__)
 
 TASK_HEADER = re.compile(r"^#\s*task\s*:\s*(.+?)\s*$", re.IGNORECASE)
+LIST_MARKER = re.compile(r"^(?:\d{1,3}[.)]|[-*\u2022])\s+")  # "1. ", "2) ", "- ", "* ", "• " (not "1.5 cm")
+INVISIBLE = dict.fromkeys(map(ord, "\ufeff\u200b\u200c\u200d\u2060"))  # BOM / zero-width characters
 
 # Default folder name, inside a dataset's root, where `casil-collect` writes prior files and where the
 # policy looks for them when `priors_path` is not given.
@@ -81,17 +87,25 @@ def read_prior_file(path: str | Path) -> PriorFile:
     path = Path(path)
     if not path.is_file():
         raise PriorFileError(f"Cognition-prior file not found: {path}. Create it with one skill description per line.")
+    data = path.read_bytes()
+    # Editors on Windows often write a byte-order mark; with UTF-16 it is how the encoding is known at all.
+    encoding = "utf-16" if data[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE) else "utf-8-sig"
     try:
-        text = path.read_text(encoding="utf-8")
+        text = data.decode(encoding)
     except UnicodeDecodeError as e:
         raise PriorFileError(f"Cognition-prior file {path} is not valid UTF-8 ({e}). Re-save it as UTF-8.") from e
 
     task = None
     skills: list[str] = []
+    marked = 0
     for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
+        line = raw.translate(INVISIBLE).strip()
         if not line:
             continue
+        if not line.startswith("#") and LIST_MARKER.match(line):
+            line, marked = LIST_MARKER.sub("", line, count=1).strip(), marked + 1
+            if not line:
+                continue
         if line.startswith("#"):
             m = TASK_HEADER.match(line)
             if m:
@@ -111,6 +125,9 @@ def read_prior_file(path: str | Path) -> PriorFile:
             f"Cognition-prior file {path} has no skills (only blank or '#' lines). "
             "Write one skill description per line, in the order they are performed."
         )
+    if marked:
+        logger.warning(f"{path}: stripped the list markers ('1.', '-', ...) of {marked} line(s); the line order is "
+                       "the skill order, so no numbers are needed.")
     return PriorFile(path=path, skills=skills, task=task)
 
 
@@ -144,7 +161,8 @@ def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, lis
     by_task: dict[str, PriorFile] = {}
     by_slug: dict[str, PriorFile] = {}
     for f in files:
-        table, key = (by_task, f.task) if f.task is not None else (by_slug, f.path.stem)
+        # Headers match a task string up to whitespace (a dataset's task may end in a space or a newline).
+        table, key = (by_task, normalize_skill(f.task)) if f.task is not None else (by_slug, f.path.stem)
         if key in table:
             raise PriorFileError(f"Two cognition-prior files for task {key!r}: {table[key].path} and {f.path}.")
         table[key] = f
@@ -152,7 +170,7 @@ def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, lis
     result: dict[str, list[str]] = {}
     used: set[Path] = set()
     for task in tasks:
-        f = by_task.get(task) or by_slug.get(slugify(task))
+        f = by_task.get(normalize_skill(task)) or by_slug.get(slugify(task))
         if f is None:
             where = priors_path if priors_path.is_dir() else priors_path.parent
             raise PriorFileError(

@@ -16,12 +16,15 @@ as buffers, so inference on known tasks needs no text model at all.
 from __future__ import annotations
 
 import hashlib
+import logging
 import re
 
 import torch
 
+logger = logging.getLogger(__name__)
 HASHING_ENCODER = "hashing"
 MINILM_ID = "sentence-transformers/all-MiniLM-L6-v2"
+MAX_TEXT_TOKENS = 64  # what the transformers text encoder reads of each goal or skill text
 
 
 def hashing_embed(texts: list[str], dim: int = 256) -> torch.Tensor:
@@ -60,7 +63,12 @@ def transformers_embed(texts: list[str], name_or_path: str) -> torch.Tensor:
             f"Could not load the text encoder {name_or_path!r} ({e}). Pass --policy.text_encoder=<Hub id or local "
             f"folder of a transformers text model>, or --policy.text_encoder={HASHING_ENCODER} for the built-in encoder."
         ) from e
-    enc = tokenizer(texts, padding=True, truncation=True, max_length=64, return_tensors="pt")
+    for text in texts:
+        n = len(tokenizer(text)["input_ids"])
+        if n > MAX_TEXT_TOKENS:
+            logger.warning(f"Text {text[:60]!r}... has {n} tokens; the text encoder reads only its first "
+                           f"{MAX_TEXT_TOKENS}, so what follows does not reach the policy. Shorten it.")
+    enc = tokenizer(texts, padding=True, truncation=True, max_length=MAX_TEXT_TOKENS, return_tensors="pt")
     hidden = model(**enc).last_hidden_state  # (N, L, D)
     mask = enc["attention_mask"].unsqueeze(-1).to(hidden.dtype)
     pooled = (hidden * mask).sum(1) / mask.sum(1).clamp(min=1.0)
