@@ -16,6 +16,7 @@ import torch
 from support.policies import make_any, make_casil
 
 from lerobot_casil.alignment import AlignmentError
+from lerobot_casil.policies.common.loading import CheckpointError
 from lerobot_casil.priors import PriorFileError, load_task_priors, slugify
 
 TASK = "Pick up the block and place it at the target."
@@ -370,8 +371,8 @@ CASES = {
     "image_of_another_size": (image_of_another_size, ValueError, r"\(3, 64, 64\), but this policy was trained on"),
     "missing_input_at_run_time": (missing_input_at_run_time, ValueError, "Missing input"),
     "unknown_task_in_multi_task_policy": (unknown_task_in_multi_task_policy, ValueError, "Unknown task 'Unknown.'"),
-    "truncated_safetensors": (truncated_safetensors, Exception, "(?i)deserializ|incomplete|header"),
-    "checkpoint_of_another_policy_type": (checkpoint_of_another_policy_type, TypeError, "needs a casil config"),
+    "truncated_safetensors": (truncated_safetensors, CheckpointError, "weights of the checkpoint .* are damaged"),
+    "checkpoint_of_another_policy_type": (checkpoint_of_another_policy_type, CheckpointError, "holds a 'bc' checkpoint"),
     "checkpoint_without_weights": (checkpoint_without_weights, FileNotFoundError, "model.safetensors"),
     "checkpoint_config_without_priors": (checkpoint_config_without_priors, ValueError, "training dataset"),
     "collect_into_non_empty_folder": (collect_into_non_empty_folder, FileExistsError, "not empty"),

@@ -13,6 +13,7 @@ from torch import Tensor, nn
 from lerobot_casil.policies.bc.configuration_bc import BCConfig
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
+from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import (
     CausalStepTransformer,
     masked_action_loss,
@@ -22,7 +23,7 @@ from lerobot_casil.policies.common.sequence import (
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 
 
-class BCPolicy(PreTrainedPolicy):
+class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = BCConfig
     name = "bc"
 

@@ -43,6 +43,7 @@ from lerobot_casil.policies.casil.skill_policy import SkillPolicy
 from lerobot_casil.policies.casil.targets import FrameTargets, SkillWindows
 from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.history import FrameMemory, training_frame_memory, with_history
+from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import masked_action_loss, push_history, window_validity
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 from lerobot_casil.priors import (
@@ -67,7 +68,7 @@ class CognitionPass(NamedTuple):
     log_duration: Tensor  # (B,) predicted log(1 + H)
 
 
-class CasILPolicy(PreTrainedPolicy):
+class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     """The LeRobot policy: builds the two levels, computes the training loss, runs them closed-loop."""
 
     config_class = CasILConfig

@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
+from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import window_validity
 from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
@@ -58,7 +59,7 @@ class OptionConditionedMLP(nn.Module):
         return self.rest(self.token_in(tokens).unsqueeze(-2) + self.option_in.weight)
 
 
-class HBCPolicy(PreTrainedPolicy):
+class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = HBCConfig
     name = "hbc"
 

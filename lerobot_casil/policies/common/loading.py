@@ -1,0 +1,73 @@
+"""Loading a checkpoint with errors that name the checkpoint, what is wrong with it and what to do.
+
+LeRobot's own loader lets the raw errors through: a truncated `model.safetensors` gives safetensors'
+"incomplete metadata", a checkpoint evaluated on an env with other observation or action features gives
+pages of tensor size mismatches, a `config.json` of another policy type a long list of unknown fields. The
+mixin catches them at the plugin's boundary (the policy's own load path), without patching LeRobot.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+class CheckpointError(ValueError):
+    """A checkpoint cannot be loaded by this policy class; the message names the checkpoint and the fix."""
+
+
+def _saved_features(folder: Path) -> dict | None:
+    """{feature: shape} of the checkpoint's own config.json (its training features), or None if unreadable."""
+    try:
+        config = json.loads((folder / "config.json").read_text())
+        return {k: tuple(v["shape"]) for part in ("input_features", "output_features")
+                for k, v in (config.get(part) or {}).items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+class CheckpointLoadingMixin:
+    """For `PreTrainedPolicy` subclasses: clear errors for a checkpoint of another type, damaged weights and
+    weights trained on other features."""
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *args, config=None, **kwargs):
+        folder = Path(pretrained_name_or_path)
+        if config is None and (folder / "config.json").is_file():
+            try:
+                saved_type = json.loads((folder / "config.json").read_text()).get("type")
+            except ValueError as e:
+                raise CheckpointError(f"{folder / 'config.json'} is not valid JSON ({e}); re-copy the checkpoint.") from e
+            if saved_type != cls.name:
+                raise CheckpointError(
+                    f"{folder} holds a {saved_type!r} checkpoint (its config.json says type {saved_type!r}), not a "
+                    f"{cls.name!r} one. Load it with get_policy_class({saved_type!r}), or lerobot-eval "
+                    "--policy.path, which picks the class from config.json."
+                )
+        return super().from_pretrained(pretrained_name_or_path, *args, config=config, **kwargs)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file, map_location, strict):
+        from safetensors import SafetensorError
+
+        folder = Path(model_file).parent
+        try:
+            return super()._load_as_safetensor(model, model_file, map_location, strict)
+        except SafetensorError as e:
+            raise CheckpointError(
+                f"The weights of the checkpoint {folder} ({model_file}) are damaged or incomplete ({e}). Copy or "
+                "download the checkpoint folder again, or load another checkpoint of the run "
+                "(checkpoints/<step>/pretrained_model)."
+            ) from e
+        except RuntimeError as e:
+            if "size mismatch" not in str(e):
+                raise
+            wanted = {k: tuple(f.shape) for k, f in {**(model.config.input_features or {}),
+                                                     **(model.config.output_features or {})}.items()}
+            saved = _saved_features(folder)
+            raise CheckpointError(
+                f"The checkpoint {folder} was trained on the features {saved if saved is not None else '(unknown)'}, "
+                f"but is being loaded for {wanted}: the env or dataset has other observations or actions (or "
+                "config.json was edited). Evaluate it on the env it was trained for (with the same image size), or "
+                "train a new policy for this one."
+            ) from e
