@@ -20,6 +20,30 @@ def run(args, timeout=600):
     return out
 
 
+def run_ranks(args, log_path: Path, timeout=240) -> str:
+    """`run` for a multi-process launch; returns its output. PyTorch's gloo backend can deadlock while the
+    process group is torn down after LeRobot's training loop has returned (the rank's main thread holds the GIL
+    in ProcessGroupGloo's destructor while a gloo worker thread waits for it to free a barrier's tensors). A
+    launch still running `timeout` s after it logged "End of training" is therefore ended (the whole process
+    group) and counted as finished; one that never got there fails."""
+    import signal
+
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+    with log_path.open("w") as f:
+        proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True)
+        try:
+            returncode = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            log = log_path.read_text(errors="replace")
+            assert log.count("End of training") >= 1, f"{args[0]} hung before the end of training:\n{log[-4000:]}"
+            return log
+    log = log_path.read_text(errors="replace")
+    assert returncode == 0, f"{args[0]} failed:\n{log[-4000:]}"
+    return log
+
+
 def train_args(fetch_dataset):
     return [
         f"--dataset.root={fetch_dataset}",
@@ -96,8 +120,8 @@ def test_two_process_training_through_accelerate(fetch_dataset, tmp_path):
     launch = [str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
               "--mixed_precision", "no", "--dynamo_backend", "no", str(BIN / "lerobot-train")]  # fmt: skip
     args = [a for a in train_args(fetch_dataset) if not a.startswith(("--batch_size", "--log_freq"))]
-    out = run([*launch, f"--output_dir={out_dir}", "--steps=20", "--batch_size=8", "--log_freq=5", *args])
-    log = out.stdout + out.stderr
+    log = run_ranks([*launch, f"--output_dir={out_dir}", "--steps=20", "--batch_size=8", "--log_freq=5", *args],
+                    tmp_path / "ddp.log")
     assert "Effective batch size: 8 x 2 = 16" in log
     losses = [float(v) for v in re.findall(r"step:\S+ .*? loss:([0-9.]+)", log)]
     assert len(losses) == 4 and losses[-1] < losses[0], losses
