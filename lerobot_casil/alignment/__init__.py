@@ -26,15 +26,14 @@ from .registry import (
 )
 from .result import Alignment
 
-ALIGNERS = tuple(ALIGNER_TYPES)
-NUMERIC_ALIGNERS = ("controller_em", "hmm", "uniform")  # need only the numeric columns
+ALIGNERS = tuple(ALIGNER_TYPES)  # the built-in aligners; ALIGNER_TYPES also holds any registered later
 
 __all__ = [
     "ALIGNERS",
+    "ALIGNER_TYPES",
     "ALIGNMENT_COLUMNS",
     "DEFAULT_CLIP_MODEL",
     "DEFAULT_NEIGHBOURS",
-    "NUMERIC_ALIGNERS",
     "Aligner",
     "Alignment",
     "AlignmentError",

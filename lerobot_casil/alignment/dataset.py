@@ -37,7 +37,7 @@ def align_dataset(
         features: the dataset's feature dict (to know which columns exist).
         task_names: {task_index: task string}.
         task_priors: {task string: [skill, ...]}.
-        aligner: a registered aligner's name (`ALIGNERS`).
+        aligner: a registered aligner's name (a key of `ALIGNER_TYPES`).
         episodes: only these episode indices (default: all).
         alignment_model, camera, text_encoder, neighbours: the aligners' settings (`AlignmentOptions`).
         return_scores: also fill `Alignment.scores` with each episode's (T, K) frame-by-skill scores (the cache
