@@ -198,7 +198,7 @@ def main():
         r, rb = run_env(env, args)
         rows += r
         robust += rb
-    costs = cost(args.cost_lengths) if args.cost_lengths else []
+    costs = cost(args.cost_lengths, aligner=args.aligners[0]) if args.cost_lengths else []
     machine = f"{platform.machine()}, python {platform.python_version()}"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "alignment.json").write_text(

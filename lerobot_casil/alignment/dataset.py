@@ -9,7 +9,7 @@ from pathlib import Path
 from .cache import cache_key, read_cached, write_cached
 from .episodes import check_episodes, group_by_task, load_episode_arrays
 from .monotonic import AlignmentError
-from .registry import DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS, AlignmentOptions, make_aligner
+from .registry import DEFAULT_ALIGNER, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS, AlignmentOptions, make_aligner
 from .result import Alignment
 
 logger = logging.getLogger(__name__)
@@ -20,7 +20,7 @@ def align_dataset(
     features: dict,
     task_names: dict[int, str],
     task_priors: dict[str, list[str]],
-    aligner: str = "controller_em",
+    aligner: str = DEFAULT_ALIGNER,
     use_cache: bool = True,
     *,
     episodes: list[int] | None = None,

@@ -18,6 +18,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
+DEFAULT_ALIGNER = "hierarchical_hmm"  # what casil-annotate and --policy.aligner use unless told otherwise
 DEFAULT_NEIGHBOURS = 5  # controller_em's nearest-neighbour refinement (0: off)
 DEFAULT_CLIP_MODEL = "openai/clip-vit-base-patch32"  # the clip aligner's vision-language model
 

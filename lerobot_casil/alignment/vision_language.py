@@ -35,7 +35,7 @@ def pick_camera(features: dict, camera: str | None) -> str:
     if not cams:
         raise AlignmentError(
             "The 'clip' aligner needs camera images, and the dataset has no observation.image* feature. "
-            "Record images (casil-collect --images) or use an aligner that needs none (controller_em, hmm)."
+            "Record images (casil-collect --images) or use an aligner that needs none (hierarchical_hmm, the default)."
         )
     return cams[0]
 

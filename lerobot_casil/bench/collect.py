@@ -99,17 +99,18 @@ def _kitchen_spec(images: bool, image_size: int, expert_noise: float, seed: int)
 ENVS = {"fetch": _fetch_spec, "kitchen": _kitchen_spec, "maze": _maze_spec}
 
 
-def dataset_features(env, images: bool) -> dict:
+def dataset_features(env, images: bool, robot_state_only: bool = False) -> dict:
+    """The dataset's features for `env`; `robot_state_only` leaves out `observation.environment_state` (object
+    and landmark state), as in most real LeRobot datasets, which record only the robot's joints and cameras."""
     space = env.observation_space
-    feats = {
-        "observation.state": {"dtype": "float32", "shape": space["agent_pos"].shape, "names": None},
-        "observation.environment_state": {
+    feats = {"observation.state": {"dtype": "float32", "shape": space["agent_pos"].shape, "names": None}}
+    if not robot_state_only:
+        feats["observation.environment_state"] = {
             "dtype": "float32",
             "shape": space["environment_state"].shape,
             "names": None,
-        },
-        "action": {"dtype": "float32", "shape": env.action_space.shape, "names": None},
-    }
+        }
+    feats["action"] = {"dtype": "float32", "shape": env.action_space.shape, "names": None}
     if images:
         feats["observation.image"] = {
             "dtype": "image",
@@ -153,26 +154,22 @@ def collect(
     progress: bool = True,
     orders: list[list[int]] | None = None,
     episode_length: int | None = None,
+    robot_state_only: bool = False,
 ) -> dict:
     """Collect `num_episodes` successful expert episodes into a new dataset at `root`. Returns a summary dict.
 
     `orders` (kitchen only): subtask orders to demonstrate, e.g. [[0, 1, 2, 3], [1, 0, 2, 3]]; episode i does
     them in ``orders[i % len(orders)]``, under that order's task string and with its own prior file, so the
     dataset has one task per order. `episode_length`: the env's step limit (default: the env's own); orders
-    other than the prior's take longer (the expert homes the arm between subtasks)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from tqdm import tqdm
+    other than the prior's take longer (the expert homes the arm between subtasks). `robot_state_only`: record
+    no `observation.environment_state` (see `dataset_features`)."""
 
     if env_name not in ENVS:
         raise ValueError(f"Unknown env {env_name!r}; choose one of {sorted(ENVS)}.")
     if num_episodes < 1:
         raise ValueError(f"--num-episodes must be at least 1, got {num_episodes}.")
     root = Path(root)
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise FileExistsError(
-            f"{root} already exists and is not empty. Choose another --root or delete it first; "
-            "casil-collect never writes into an existing dataset."
-        )
+    check_new_root(root)
     if episode_length is not None and episode_length < 1:
         raise ValueError(f"--episode-length must be at least 1, got {episode_length}.")
     spec = ENVS[env_name](images, image_size, expert_noise, seed)
@@ -183,49 +180,33 @@ def collect(
     else:
         variants = [(spec.task, spec.priors, spec.make_expert())]
     env = spec.make_env(**({} if episode_length is None else {"max_episode_steps": episode_length}))
-    tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    root.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        ds = LeRobotDataset.create(
-            repo_id=repo_id,
-            fps=spec.fps,
-            features=dataset_features(env, images),
-            root=tmp,
-            robot_type=spec.robot_type,
-            use_videos=False,
-        )
-        phases: dict[str, list[int]] = {}
-        attempts, lengths = 0, []
+    features = dataset_features(env, images, robot_state_only)
+    attempts, lengths = 0, []
+
+    def episodes():
+        nonlocal attempts
+        from tqdm import tqdm
+
         bar = tqdm(total=num_episodes, desc=f"casil-collect {env_name}", disable=not progress, unit="ep")
-        while len(phases) < num_episodes:
+        kept = 0
+        while kept < num_episodes:
             if attempts >= max_attempts_factor * num_episodes:
-                raise RuntimeError(
-                    f"The {env_name} expert succeeded in only {len(phases)} of {attempts} attempts; giving up."
-                )
-            task, _, expert = variants[len(phases) % len(variants)]
+                raise RuntimeError(f"The {env_name} expert succeeded in only {kept} of {attempts} attempts; giving up.")
+            task, _, expert = variants[kept % len(variants)]
             frames, ep_phases, success = rollout_expert(env, expert, SEED_OFFSET + 100_000 * seed + attempts)
             attempts += 1
             if not success:
                 continue
-            for frame in frames:
-                ds.add_frame({**frame, "task": task})
-            ds.save_episode()
-            phases[str(len(phases))] = ep_phases
+            kept += 1
             lengths.append(len(frames))
             bar.update(1)
+            yield task, [{k: v for k, v in f.items() if k in features} for f in frames], ep_phases
         bar.close()
-        ds.finalize()
-        (tmp / PHASES_FILENAME).write_text(json.dumps(phases))
-        for task, priors, _ in variants:
-            write_prior_file(tmp / DATASET_PRIORS_DIRNAME / f"{slugify(task)}.txt", task, priors)
-        if root.exists():
-            root.rmdir()  # empty folder (checked above)
-        os.replace(tmp, root)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    try:
+        write_demo_dataset(
+            root, repo_id, spec.fps, spec.robot_type, features, episodes(), {task: priors for task, priors, _ in variants}
+        )
     finally:
         env.close()
     summary = {
@@ -239,3 +220,49 @@ def collect(
         "tasks": [v[0] for v in variants],
     }
     return summary
+
+
+def check_new_root(root: Path) -> None:
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise FileExistsError(
+            f"{root} already exists and is not empty. Choose another --root or delete it first; "
+            "casil-collect never writes into an existing dataset."
+        )
+
+
+def write_demo_dataset(
+    root: Path, repo_id: str, fps: int, robot_type: str, features: dict, episodes, priors: dict[str, list[str]]
+) -> None:
+    """Write demonstrations into a new LeRobotDataset at `root`, with prior files and the true-phase file.
+
+    `episodes` yields (task string, frames: [{feature: value}], phases: [int per frame]); `priors` maps each task
+    string to its skill list. The dataset is built in a temporary sibling folder and renamed into place at the
+    end, so an interrupted or failed run leaves nothing at `root`."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root)
+    check_new_root(root)
+    tmp = root.parent / f".{root.name}.partial-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        ds = LeRobotDataset.create(
+            repo_id=repo_id, fps=fps, features=features, root=tmp, robot_type=robot_type, use_videos=False
+        )
+        phases: dict[str, list[int]] = {}
+        for task, frames, ep_phases in episodes:
+            for frame in frames:
+                ds.add_frame({**frame, "task": task})
+            ds.save_episode()
+            phases[str(len(phases))] = [int(p) for p in ep_phases]
+        ds.finalize()
+        (tmp / PHASES_FILENAME).write_text(json.dumps(phases))
+        for task, skills in priors.items():
+            write_prior_file(tmp / DATASET_PRIORS_DIRNAME / f"{slugify(task)}.txt", task, skills)
+        if root.exists():
+            root.rmdir()  # empty folder (checked above)
+        os.replace(tmp, root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,6 +1,6 @@
 """`casil-annotate`: find the prior skills in a dataset's episodes and write them as LeRobot subtask annotations.
 
-    casil-annotate --root DATASET [--priors FILE_OR_DIR] [--aligner controller_em] [--report-dir DIR]
+    casil-annotate --root DATASET [--priors FILE_OR_DIR] [--aligner hierarchical_hmm] [--report-dir DIR]
     casil-annotate --root DATASET --from-expert-phases    # a casil-collect dataset's true phases (oracle)
 
 It runs an aligner (`lerobot_casil.alignment`), then writes one `subtask` row per skill into the dataset's
@@ -22,7 +22,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS, align_dataset, load_episode_arrays
+from lerobot_casil.alignment import (
+    ALIGNER_TYPES,
+    DEFAULT_ALIGNER,
+    DEFAULT_CLIP_MODEL,
+    DEFAULT_NEIGHBOURS,
+    align_dataset,
+    load_episode_arrays,
+)
 from lerobot_casil.alignment.report import write_report
 from lerobot_casil.alignment.scoring import PHASES_FILENAME, expert_phase_alignment, read_expert_phases
 from lerobot_casil.alignment.subtasks import subtask_rows, write_subtask_annotations
@@ -33,7 +40,7 @@ from lerobot_casil.text import HASHING_ENCODER, MINILM_ID
 def annotate(
     root: str | Path,
     priors: str | Path | None = None,
-    aligner: str = "controller_em",
+    aligner: str = DEFAULT_ALIGNER,
     alignment_model: str = DEFAULT_CLIP_MODEL,
     camera: str | None = None,
     text_encoder: str = MINILM_ID,
@@ -50,6 +57,11 @@ def annotate(
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(
+            f"{root} is not a LeRobotDataset folder (no meta/info.json). Give --root the dataset's local folder, "
+            "the one holding meta/ and data/ (for a Hub dataset: its folder in the LeRobot cache)."
+        )
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
     task_priors = load_task_priors(priors or root / DATASET_PRIORS_DIRNAME, list(tasks.values()))
@@ -100,7 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--priors", type=Path, default=None, help=f"prior file or folder (default <root>/{DATASET_PRIORS_DIRNAME})"
     )
-    p.add_argument("--aligner", default="controller_em", choices=[a for a in ALIGNER_TYPES if a != "annotations"])
+    p.add_argument("--aligner", default=DEFAULT_ALIGNER, choices=[a for a in ALIGNER_TYPES if a != "annotations"])
     p.add_argument("--alignment-model", default=DEFAULT_CLIP_MODEL, help="CLIP-style model of the clip aligner")
     p.add_argument("--camera", default=None, help="image feature of the clip aligner (default: first camera)")
     p.add_argument("--text-encoder", default=MINILM_ID, help=f"text model, or {HASHING_ENCODER!r}")
@@ -136,6 +148,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     except KeyboardInterrupt:
         sys.exit("casil-annotate: interrupted; the dataset was left as it was.")
+    except (FileNotFoundError, ValueError) as e:  # PriorFileError and AlignmentError are ValueErrors
+        sys.exit(f"casil-annotate: error: {e}\ncasil-annotate: the dataset was left as it was.")
 
 
 if __name__ == "__main__":

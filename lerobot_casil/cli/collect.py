@@ -24,6 +24,9 @@ def main(argv: list[str] | None = None) -> None:
                         "episodes cycle through them")
     p.add_argument("--episode-length", type=int, default=None,
                    help="the env's step limit (default: the env's own; orders other than 0123 need ~360 on kitchen)")
+    p.add_argument("--robot-state-only", action="store_true",
+                   help="record only the robot's own state (observation.state) and actions, no "
+                        "observation.environment_state (object/landmark state), like most real LeRobot datasets")
     args = p.parse_args(argv)
     orders = None
     if args.orders:
@@ -43,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
             expert_noise=args.expert_noise,
             orders=orders,
             episode_length=args.episode_length,
+            robot_state_only=args.robot_state_only,
         )
     except (FileExistsError, ValueError, RuntimeError) as e:
         print(f"casil-collect: error: {e}", file=sys.stderr)

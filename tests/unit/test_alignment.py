@@ -133,14 +133,16 @@ def test_boundary_search_is_off_without_event_dims(monkeypatch):
 
 
 def test_cache_is_reused_and_invalidated_by_new_priors(fetch_dataset, tmp_path, monkeypatch):
-    from lerobot_casil.alignment.controller_em import ControllerEMAligner
+    from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_ALIGNER
+
+    DefaultAligner = ALIGNER_TYPES[DEFAULT_ALIGNER]
 
     monkeypatch.setenv("CASIL_CACHE_DIR", str(tmp_path))
     meta, tasks = _meta(fetch_dataset)
     task = tasks[0]
     calls = []
-    real = ControllerEMAligner.align
-    monkeypatch.setattr(ControllerEMAligner, "align", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = DefaultAligner.align
+    monkeypatch.setattr(DefaultAligner, "align", lambda *a, **k: calls.append(1) or real(*a, **k))
     priors = {task: ["A.", "B.", "C.", "D."]}
     first = align_dataset(fetch_dataset, meta.features, tasks, priors)
     second = align_dataset(fetch_dataset, meta.features, tasks, priors)

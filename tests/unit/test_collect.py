@@ -179,3 +179,45 @@ def test_bad_orders_raise_before_anything_is_written(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         collect(num_episodes=1, root=root, repo_id="local/bad", progress=False, **kwargs)
     assert not root.exists() and not list(tmp_path.iterdir())
+
+
+def test_robot_state_only_records_no_object_state(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "fetch_robot"
+    collect("fetch", 2, root, "local/fetch_robot", seed=5, progress=False, robot_state_only=True)
+    ds = LeRobotDataset("local/fetch_robot", root=root)
+    assert "observation.environment_state" not in ds.meta.features
+    assert tuple(ds.meta.features["observation.state"]["shape"]) == (10,)
+    assert "observation.environment_state" not in ds[0]
+    phases = json.loads((root / PHASES_FILENAME).read_text())
+    assert [len(phases[str(e)]) for e in range(2)] == [ds.meta.episodes[e]["length"] for e in range(2)]
+
+
+@pytest.mark.parametrize("task", ["pick", "push"])
+def test_skill_suite_kinematic_task_is_a_dataset_with_priors_and_phases(task, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_casil.bench.kinematic_tasks import task_info
+    from lerobot_casil.bench.skill_suite import SUITE, build_task
+
+    root = build_task(task, tmp_path / task, 3)
+    ds = LeRobotDataset(f"local/{task}", root=root)
+    assert ds.num_episodes == 3
+    assert ("observation.environment_state" in ds.meta.features) == (not SUITE[task].robot_state_only)
+    goal, skills = task_info(SUITE[task].expert)
+    assert load_task_priors(root / DATASET_PRIORS_DIRNAME, [goal]) == {goal: skills}
+    phases = json.loads((root / PHASES_FILENAME).read_text())
+    for e in range(3):
+        p = np.asarray(phases[str(e)])
+        assert len(p) == ds.meta.episodes[e]["length"]
+        assert list(np.unique(p)) == list(range(len(skills))) and np.all(np.diff(p) >= 0)  # every skill, in order
+
+
+def test_skill_suite_split_covers_the_suite_once():
+    from lerobot_casil.bench.skill_suite import SUITE
+
+    split = json.loads((REPO / "benchmarks" / "skill_suite_split.json").read_text())
+    assert sorted(split["tuning"] + split["test"]) == sorted(SUITE)
+    assert not set(split["tuning"]) & set(split["test"])
+    assert sum(SUITE[t].robot_state_only for t in SUITE) * 2 >= len(SUITE)  # at least half: robot state only

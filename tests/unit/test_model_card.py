@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from support.policies import make_casil, rollout
 
+from lerobot_casil.alignment import DEFAULT_ALIGNER
 from lerobot_casil.policies.casil.model_card import ALIGNMENT_SUMMARY_FILENAME
 from lerobot_casil.cli.card import main as casil_card
 
@@ -35,7 +36,7 @@ def test_card_lists_priors_alignment_and_steering_and_skips_validation_offline(p
     text = str(card)
     task, skills = next(iter(policy.config.task_priors.items()))
     assert task in text and all(f"{k + 1}. {s}" in text for k, s in enumerate(skills))
-    assert "Aligner: `controller_em`" in text and "per-frame skill accuracy" in text  # fetch demos have true phases
+    assert f"Aligner: `{DEFAULT_ALIGNER}`" in text and "per-frame skill accuracy" in text  # fetch demos have true phases
     assert "set_skill" in text and "--steps=1500" in text
     assert "Not evaluated in this card yet" in text
     assert card.data.library_name == "lerobot" and "casil" in card.data.tags
@@ -87,7 +88,7 @@ def test_casil_card_adds_the_eval_table_to_a_saved_checkpoint(policy_and_meta, t
     casil_card([str(ckpt), "--eval-info", str(eval_dir / "eval_info.json")])
     text = (ckpt / "README.md").read_text()
     assert "| eval_fetch | 50 | 92.0 | 1.50 |" in text
-    assert json.loads((ckpt / ALIGNMENT_SUMMARY_FILENAME).read_text())["aligner"] == "controller_em"
+    assert json.loads((ckpt / ALIGNMENT_SUMMARY_FILENAME).read_text())["aligner"] == DEFAULT_ALIGNER
 
 
 def test_casil_card_on_a_folder_without_a_checkpoint_is_a_clear_error(tmp_path):

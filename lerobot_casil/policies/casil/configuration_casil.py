@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass, field
 
-from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS
+from lerobot_casil.alignment import ALIGNER_TYPES, DEFAULT_ALIGNER, DEFAULT_CLIP_MODEL, DEFAULT_NEIGHBOURS
 from lerobot_casil.policies.common.config import CommonPolicyConfig
 from lerobot_casil.policies.common.registry import register_policy_type
 from lerobot_casil.priors import skill_index
@@ -30,8 +30,8 @@ class CasILConfig(CommonPolicyConfig):
             text model, or "hashing" (built-in, no weights, no semantics). Used only when training starts;
             the embeddings are stored in the checkpoint.
         text_feature_dim: Width of the stored text embeddings; filled when training starts.
-        aligner: How training demos are split into the prior skills: "controller_em" (default, offline, from
-            the demos' states and actions), "hmm", "uniform" (`lerobot_casil/alignment/`), "clip"
+        aligner: How training demos are split into the prior skills: "hierarchical_hmm" (default, offline,
+            from the demos' states and actions), "controller_em", "hmm", "uniform" (`lerobot_casil/alignment/`), "clip"
             (the paper's: a CLIP-style model scores frames against the prior texts; needs camera images) or
             "annotations" (the dataset's own LeRobot `subtask` rows, e.g. written by `casil-annotate`).
         alignment_model: CLIP-style checkpoint (Hub id or local folder; CLIP, SigLIP, ...) of the "clip" aligner.
@@ -79,7 +79,7 @@ class CasILConfig(CommonPolicyConfig):
     task_priors: dict[str, list[str]] = field(default_factory=dict)
     text_encoder: str = MINILM_ID
     text_feature_dim: int = 0
-    aligner: str = "controller_em"
+    aligner: str = DEFAULT_ALIGNER
     alignment_model: str = DEFAULT_CLIP_MODEL
     alignment_camera: str | None = None
     alignment_neighbours: int = DEFAULT_NEIGHBOURS
