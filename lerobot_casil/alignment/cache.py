@@ -11,6 +11,7 @@ import hashlib
 import json
 import logging
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +52,9 @@ def read_cached(key: str) -> Alignment | None:
 def write_cached(key: str, alignment: Alignment) -> Path:
     path = cache_dir() / f"{key}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    # A name of its own per writer (process and thread), so two trainings sharing the cache never write into
+    # each other's file; the last rename wins and both wrote the same result for the same key.
+    tmp = path.with_suffix(f".tmp{os.getpid()}-{threading.get_ident()}")
     tmp.write_text(json.dumps({"version": CACHE_VERSION, **alignment.to_json()}))
     os.replace(tmp, path)  # atomic: a reader never sees a half-written cache file
     return path

@@ -284,3 +284,46 @@ def test_a_registered_aligner_is_what_align_dataset_runs_and_names_cannot_clash(
         @registry.register_aligner
         class Clash(registry.SettinglessAligner):
             name = "hmm"
+
+
+def test_a_cut_short_cache_file_is_recomputed_and_rewritten(fetch_dataset, tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("CASIL_CACHE_DIR", str(tmp_path))
+    meta, tasks = _meta(fetch_dataset)
+    priors = {tasks[0]: ["A.", "B.", "C.", "D."]}
+    first = align_dataset(fetch_dataset, meta.features, tasks, priors)
+    (cached,) = tmp_path.glob("*.json")
+    cached.write_text(cached.read_text()[:40])
+    with caplog.at_level("WARNING"):
+        again = align_dataset(fetch_dataset, meta.features, tasks, priors)
+    assert "Ignoring unreadable alignment cache" in caplog.text
+    assert again.starts == first.starts
+    assert len(json.loads(cached.read_text())["episodes"]) == len(first.starts)  # rewritten whole
+
+
+_ALIGN_INTO_SHARED_CACHE = """
+import json, sys
+from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+from lerobot_casil.alignment import align_dataset
+root = sys.argv[1]
+meta = LeRobotDatasetMetadata("local/x", root=root)
+tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
+print(json.dumps(align_dataset(root, meta.features, tasks, {tasks[0]: ["A.", "B.", "C.", "D."]}).starts))
+"""
+
+
+def test_two_trainings_sharing_one_cache_at_once(fetch_dataset, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    cache = tmp_path / "cache"
+    env = {**os.environ, "CASIL_CACHE_DIR": str(cache), "HF_HUB_OFFLINE": "1"}
+    runs = [subprocess.Popen([sys.executable, "-c", _ALIGN_INTO_SHARED_CACHE, str(fetch_dataset)], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outputs = [r.communicate(timeout=300) for r in runs]
+    assert all(r.returncode == 0 for r in runs), [o[1][-2000:] for o in outputs]
+    starts = [json.loads(o[0].strip().splitlines()[-1]) for o in outputs]
+    assert starts[0] == starts[1]
+    files = sorted(p.name for p in cache.iterdir())
+    assert len(files) == 1 and files[0].endswith(".json"), files  # one valid file, no temporary left
+    json.loads((cache / files[0]).read_text())

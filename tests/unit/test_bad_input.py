@@ -278,6 +278,46 @@ def checkpoint_config_without_priors(ctx):
     return lambda: casil_class().from_pretrained(path)
 
 
+def checkpoint_from_another_plugin_version(ctx):
+    path = saved_checkpoint(ctx)
+    cfg = json.loads((path / "config.json").read_text())
+    cfg["skill_switch_margin"] = 0.5  # a field this version does not have
+    (path / "config.json").write_text(json.dumps(cfg))
+    return lambda: casil_class().from_pretrained(path)
+
+
+def checkpoint_config_not_json(ctx):
+    path = saved_checkpoint(ctx)
+    text = (path / "config.json").read_text()
+    (path / "config.json").write_text(text[: len(text) // 2])
+    return lambda: casil_class().from_pretrained(path)
+
+
+# ---------------------------------------------------------------- aligners
+def _align(ctx, root=None, **kwargs):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_casil.alignment import align_dataset
+
+    root = root or ctx.dataset
+    meta = LeRobotDatasetMetadata("local/x", root=root)
+    tasks = {int(r.task_index): t for t, r in meta.tasks.iterrows()}
+    priors = load_task_priors(root / "cognition_priors", list(tasks.values()))
+    return lambda: align_dataset(root, meta.features, tasks, priors, use_cache=False, **kwargs)
+
+
+def clip_aligner_without_images(ctx):
+    return _align(ctx, aligner="clip")
+
+
+def annotations_aligner_without_subtask_rows(ctx):
+    return _align(ctx, aligner="annotations")
+
+
+def align_unknown_episodes(ctx):
+    return _align(ctx, episodes=[0, 999])
+
+
 # ---------------------------------------------------------------- commands
 def collect_into_non_empty_folder(ctx):
     from lerobot_casil.bench.collect import collect
@@ -319,6 +359,46 @@ def annotate_unknown_aligner(ctx):
     from lerobot_casil.cli.annotate import main
 
     return lambda: main(["--dataset.root", str(ctx.dataset), "--aligner", "magic"])
+
+
+def annotate_a_folder_that_is_not_a_dataset(ctx):
+    from lerobot_casil.cli.annotate import main
+
+    (ctx.tmp / "videos").mkdir()
+    return lambda: main(["--root", str(ctx.tmp / "videos"), "--report-dir", str(ctx.tmp / "report")])
+
+
+def annotate_without_prior_files(ctx):
+    from lerobot_casil.cli.annotate import main
+
+    root = ctx.copy()
+    shutil.rmtree(root / "cognition_priors")
+    return lambda: main(["--root", str(root), "--report-dir", str(ctx.tmp / "report")])
+
+
+def collect_root_is_a_file(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    (ctx.tmp / "demos.parquet").write_text("not a folder")
+    return lambda: collect("fetch", 1, ctx.tmp / "demos.parquet", "local/x", progress=False)
+
+
+def collect_zero_episodes(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    return lambda: collect("fetch", 0, ctx.tmp / "none", "local/x", progress=False)
+
+
+def collect_kitchen_order_with_a_repeat(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    return lambda: collect("kitchen", 1, ctx.tmp / "k", "local/x", orders=[[0, 0, 1, 2]], progress=False)
+
+
+def collect_orders_for_an_env_without_orders(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    return lambda: collect("fetch", 1, ctx.tmp / "f", "local/x", orders=[[1, 0, 2, 3]], progress=False)
 
 
 def card_on_a_folder_without_checkpoint(ctx):
@@ -375,7 +455,24 @@ CASES = {
     "checkpoint_of_another_policy_type": (checkpoint_of_another_policy_type, CheckpointError, "holds a 'bc' checkpoint"),
     "checkpoint_without_weights": (checkpoint_without_weights, FileNotFoundError, "model.safetensors"),
     "checkpoint_config_without_priors": (checkpoint_config_without_priors, ValueError, "training dataset"),
+    "checkpoint_from_another_plugin_version": (checkpoint_from_another_plugin_version, CheckpointError,
+                                               r"does not know: \['skill_switch_margin'\].*another version"),
+    "checkpoint_config_not_json": (checkpoint_config_not_json, CheckpointError, "is not valid JSON"),
+    "clip_aligner_without_images": (clip_aligner_without_images, AlignmentError, "needs camera images"),
+    "annotations_aligner_without_subtask_rows": (annotations_aligner_without_subtask_rows, AlignmentError,
+                                                 "has no .language_persistent. column.*Write subtask rows first"),
+    "align_unknown_episodes": (align_unknown_episodes, AlignmentError, r"Episodes \[999\] are not in the dataset"),
     "collect_into_non_empty_folder": (collect_into_non_empty_folder, FileExistsError, "not empty"),
+    "collect_root_is_a_file": (collect_root_is_a_file, FileExistsError, "already exists"),
+    "collect_zero_episodes": (collect_zero_episodes, ValueError, "at least 1"),
+    "collect_kitchen_order_with_a_repeat": (collect_kitchen_order_with_a_repeat, ValueError,
+                                            "lists each of the subtasks 0..3 once"),
+    "collect_orders_for_an_env_without_orders": (collect_orders_for_an_env_without_orders, ValueError,
+                                                 "only for envs whose subtasks can be done in any order"),
+    "annotate_a_folder_that_is_not_a_dataset": (annotate_a_folder_that_is_not_a_dataset, SystemExit,
+                                                "not a LeRobotDataset folder .no meta/info.json"),
+    "annotate_without_prior_files": (annotate_without_prior_files, SystemExit,
+                                     "(?s)casil-annotate: error: .*cognition_priors.*left as it was"),
     "collect_interrupted": (collect_interrupted, KeyboardInterrupt, ""),
     "collect_unknown_env": (collect_unknown_env, ValueError, "Unknown env 'humanoid'"),
     "annotate_unknown_aligner": (annotate_unknown_aligner, SystemExit, ""),

@@ -26,6 +26,28 @@ def _saved_features(folder: Path) -> dict | None:
         return None
 
 
+def _check_known_fields(folder: Path, config_class) -> None:
+    """A config.json with fields this version's config does not have was written by another version of the
+    plugin (or edited by hand); say so, instead of draccus' list of decoding errors."""
+    import dataclasses
+
+    saved = json.loads((folder / "config.json").read_text())
+    known = {f.name for f in dataclasses.fields(config_class)} | {"type"}
+    unknown = sorted(set(saved) - known)
+    if unknown:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            installed = version("lerobot_policy_casil")
+        except PackageNotFoundError:
+            installed = "unknown"
+        raise CheckpointError(
+            f"{folder / 'config.json'} has fields this version of lerobot_casil ({installed}) does not know: "
+            f"{unknown}. The checkpoint was written by another version of the plugin (or the file was edited). "
+            "Install the version that wrote it, or remove those fields from config.json if their defaults are fine."
+        )
+
+
 class CheckpointLoadingMixin:
     """For `PreTrainedPolicy` subclasses: clear errors for a checkpoint of another type, damaged weights and
     weights trained on other features."""
@@ -38,6 +60,8 @@ class CheckpointLoadingMixin:
                 saved_type = json.loads((folder / "config.json").read_text()).get("type")
             except ValueError as e:
                 raise CheckpointError(f"{folder / 'config.json'} is not valid JSON ({e}); re-copy the checkpoint.") from e
+            if saved_type == cls.name:
+                _check_known_fields(folder, cls.config_class)
             if saved_type != cls.name:
                 raise CheckpointError(
                     f"{folder} holds a {saved_type!r} checkpoint (its config.json says type {saved_type!r}), not a "
