@@ -78,22 +78,30 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """One closed-loop step for every env in the batch: (B, 1, action_dim)."""
+        """The action for this observation given the history so far, for every env: (B, 1, action_dim).
+        Changes nothing: the history advances only in `select_action`."""
+        return self._step(batch, commit=False)
+
+    def _step(self, batch: dict[str, Tensor], commit: bool) -> Tensor:
         obs = observation_inputs(batch)
         first = next(iter(obs.values()))
         b, device = first.shape[0], first.device
         if self._history is None or self._history.shape[0] != b:
             w, d = self.config.history_length, self.config.dim_model
-            self._history = torch.zeros(b, w, d, device=device)
-            self._history_len = torch.zeros(b, dtype=torch.long, device=device)
-            self._task = self._task_ids(batch, b, device)
+            history = torch.zeros(b, w, d, device=device)
+            history_len = torch.zeros(b, dtype=torch.long, device=device)
+            task = self._task_ids(batch, b, device)
+        else:
+            history, history_len, task = self._history, self._history_len, self._task
         token = self.obs_encoder(obs, (b,))
-        self._history, self._history_len, valid = push_history(self._history, self._history_len, token)
-        return self._actions(self._task, self._history, valid)[:, -1:]
+        history, history_len, valid = push_history(history, history_len, token)  # new tensors, inputs unchanged
+        if commit:
+            self._history, self._history_len, self._task = history, history_len, task
+        return self._actions(task, history, valid)[:, -1:]
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The next action (B, action_dim), decided afresh at every step (closed loop)."""
+        """The next action (B, action_dim), decided afresh at every step (closed loop); advances the history."""
         if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
             self.eval()
-        return self.predict_action_chunk(batch)[:, 0]
+        return self._step(batch, commit=True)[:, 0]

@@ -19,6 +19,7 @@ regressions). At run time `rollout.py` keeps each env's active skill and switche
 says the skill is over; `set_skill` / `set_skill_order` steer it.
 """
 
+import copy
 import json
 import logging
 from pathlib import Path
@@ -320,13 +321,15 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     def _command(self, command: SkillCommand) -> None:
         self._pending_commands.append(command)
         if self._state is not None:
-            self._apply_commands()
+            self._pending_commands = self._apply_commands(self._state, self._pending_commands)
 
     @torch.inference_mode()  # the rollout state is made of inference tensors, which only change in this mode
-    def _apply_commands(self) -> None:
-        commands, self._pending_commands = self._pending_commands, []  # a bad command is dropped, not retried
+    def _apply_commands(self, state: RolloutState, commands: list[SkillCommand]) -> list[SkillCommand]:
+        """Apply `commands` to `state`; returns what is left pending (nothing: a bad command is dropped, not
+        retried)."""
         for command in commands:
-            self._state.apply(command, self.resolve_skill)
+            state.apply(command, self.resolve_skill)
+        return []
 
     def _new_state(self, task: Tensor) -> RolloutState:
         option_emb, task_queries = self._run_time_tables()
@@ -336,16 +339,27 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the skill state."""
+        """The action the current skill state implies for this observation, for every env in the batch:
+        (B, 1, action_dim). Changes nothing: the skill state advances only in `select_action`, so calling this
+        any number of times (to inspect, or from a second consumer) leaves the rollout as it was."""
+        actions, _ = self._step(batch, commit=False)
+        return actions
+
+    def _step(self, batch: dict[str, Tensor], commit: bool) -> tuple[Tensor, RolloutState]:
+        """One closed-loop step from the current state. `commit`: the step's state becomes the policy's (and
+        pending skill commands are consumed); otherwise it runs on a copy and the policy is left unchanged."""
         cfg = self.config
         obs = observation_inputs(batch)
         b = next(iter(obs.values())).shape[0]
         device = next(iter(obs.values())).device
         if self._state is None or self._state.history.shape[0] != b:
-            self._state = self._new_state(self._task_ids(batch, b, device))
+            st = self._new_state(self._task_ids(batch, b, device))
+        else:
+            st = self._state if commit else copy.deepcopy(self._state)
         if self._pending_commands:
-            self._apply_commands()
-        st = self._state
+            left = self._apply_commands(st, self._pending_commands if commit else copy.deepcopy(self._pending_commands))
+            if commit:
+                self._pending_commands = left
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
@@ -374,14 +388,17 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, self.task_num_skills[st.task], cfg.termination_threshold,
                                      cfg.max_duration_factor)
-        return actions[:, -1:]
+        if commit:
+            self._state = st
+        return actions[:, -1:], st
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The next action (B, action_dim). CasIL decides afresh at every step (closed loop), so no queue."""
+        """The next action (B, action_dim), advancing the skill state by one step. CasIL decides afresh at every
+        step (closed loop), so no queue."""
         if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
             self.eval()
-        return self.predict_action_chunk(batch)[:, 0]
+        return self._step(batch, commit=True)[0][:, 0]
 
     def current_skills(self) -> list[dict]:
         """The active skill of each env: {"position": k in the chain, "option": id, "text": skill text}."""

@@ -188,25 +188,32 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """One closed-loop step for every env in the batch: (B, 1, action_dim). Advances the option."""
+        """The action of the option this observation implies, for every env: (B, 1, action_dim). Changes
+        nothing: the option advances only in `select_action`."""
+        return self._step(batch, commit=False)
+
+    def _step(self, batch: dict[str, Tensor], commit: bool) -> Tensor:
         first = next(iter(observation_inputs(batch).values()))
         b, device = first.shape[0], first.device
         if self._prev_option is None or self._prev_option.shape[0] != b:
-            self._prev_option = torch.full((b,), self.config.num_options, dtype=torch.long, device=device)
-            self._task = self._task_ids(batch, b, device)
-        tokens = self._encode(batch, (b,), self._task)  # (B, d)
+            prev = torch.full((b,), self.config.num_options, dtype=torch.long, device=device)
+            task = self._task_ids(batch, b, device)
+        else:
+            prev, task = self._prev_option, self._task
+        tokens = self._encode(batch, (b,), task)  # (B, d)
         log_trans = self._transition_logp(tokens)  # (B, K+1, K)
-        option = log_trans[torch.arange(b, device=device), self._prev_option].argmax(-1)
-        self._prev_option = option
+        option = log_trans[torch.arange(b, device=device), prev].argmax(-1)
+        if commit:
+            self._prev_option, self._task = option, task
         means = self._action_means(tokens)  # (B, K, A)
         return means[torch.arange(b, device=device), option][:, None]
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The next action (B, action_dim), from the option inferred for this step."""
+        """The next action (B, action_dim), from the option inferred for this step (which it then keeps)."""
         if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
             self.eval()
-        return self.predict_action_chunk(batch)[:, 0]
+        return self._step(batch, commit=True)[:, 0]
 
     def current_options(self) -> list[int]:
         """The option each env is executing (empty before the first step)."""
