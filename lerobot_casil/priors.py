@@ -185,6 +185,32 @@ def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, lis
     return result
 
 
+def read_priors_without_dataset(priors_path: str | Path) -> dict[str, list[str]]:
+    """{task: skills} of a prior file or folder read with no dataset to match against: each file must name its
+    task with a `# task:` header (there is no dataset task string to match a file name to)."""
+    priors_path = Path(priors_path)
+    if priors_path.is_dir():
+        paths = sorted(priors_path.glob("*.txt"))
+        if not paths:
+            raise PriorFileError(f"No '*.txt' cognition-prior files in folder {priors_path}.")
+    elif priors_path.is_file():
+        paths = [priors_path]
+    else:
+        raise PriorFileError(f"Cognition priors not found at {priors_path}.")
+    result: dict[str, list[str]] = {}
+    for path in paths:
+        prior = read_prior_file(path)
+        if prior.task is None:
+            raise PriorFileError(
+                f"{path} has no '# task: <task string>' header. Without a dataset the task a prior file belongs to "
+                "is known only from its header: add one as the file's first line."
+            )
+        if prior.task in result:
+            raise PriorFileError(f"Two cognition-prior files for task {prior.task!r} in {priors_path}.")
+        result[prior.task] = list(prior.skills)
+    return result
+
+
 def write_prior_file(path: str | Path, task: str, skills: list[str]) -> None:
     """Write a prior file with a '# task:' header (used by the collection command)."""
     path = Path(path)

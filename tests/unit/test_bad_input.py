@@ -160,13 +160,15 @@ def no_action_feature(ctx):
     return lambda: casil_class()(cfg)
 
 
-def new_policy_without_dataset(ctx):
+def new_policy_from_prior_files_without_headers(ctx):
     from lerobot.configs.types import FeatureType, PolicyFeature
 
     from lerobot_casil.policies.casil.configuration_casil import CasILConfig
 
+    folder = ctx.priors("Reach.\nGrasp.\n", name="my_task.txt")  # no '# task:' header, and no dataset
     cfg = CasILConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (4,))},
-                      output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))})
+                      output_features={"action": PolicyFeature(FeatureType.ACTION, (4,))},
+                      priors_path=str(folder), text_encoder="hashing")
     return lambda: casil_class()(cfg)
 
 
@@ -432,7 +434,8 @@ CASES = {
     "non_numeric_state_column": (non_numeric_state_column, AlignmentError, "'observation.state' .* not numeric"),
     "no_observation_features": (no_observation_features, ValueError, "needs at least one of observation.state"),
     "no_action_feature": (no_action_feature, ValueError, "needs an 'action' output feature"),
-    "new_policy_without_dataset": (new_policy_without_dataset, ValueError, "needs its training dataset"),
+    "new_policy_from_prior_files_without_headers": (new_policy_from_prior_files_without_headers, PriorFileError,
+                                                    "my_task.txt has no '# task: <task string>' header"),
     "dataset_changed_after_alignment": (dataset_changed_after_alignment, RuntimeError, "missing from the alignment"),
     "config_unknown_aligner": (config_bad(aligner="magic"), ValueError, "aligner must be one of"),
     "config_history_length_zero": (config_bad(history_length=0), ValueError, "history_length must be >= 1"),
@@ -454,7 +457,8 @@ CASES = {
     "truncated_safetensors": (truncated_safetensors, CheckpointError, "weights of the checkpoint .* are damaged"),
     "checkpoint_of_another_policy_type": (checkpoint_of_another_policy_type, CheckpointError, "holds a 'bc' checkpoint"),
     "checkpoint_without_weights": (checkpoint_without_weights, FileNotFoundError, "model.safetensors"),
-    "checkpoint_config_without_priors": (checkpoint_config_without_priors, ValueError, "training dataset"),
+    "checkpoint_config_without_priors": (checkpoint_config_without_priors, CheckpointError,
+                                         "has no task_priors: the checkpoint is incomplete"),
     "checkpoint_from_another_plugin_version": (checkpoint_from_another_plugin_version, CheckpointError,
                                                r"does not know: \['skill_switch_margin'\].*another version"),
     "checkpoint_config_not_json": (checkpoint_config_not_json, CheckpointError, "is not valid JSON"),

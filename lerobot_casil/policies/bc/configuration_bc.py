@@ -18,7 +18,8 @@ class BCConfig(CommonPolicyConfig):
 
     Args:
         tasks: The training dataset's task strings, filled when training starts and saved with the
-            checkpoint (the task embedding table is indexed by them). Leave empty.
+            checkpoint (the task embedding table is indexed by them). Leave empty for lerobot-train; a policy
+            built from its config alone (no dataset) gets these tasks, or one task, "Do the task.", if empty.
         n_layers / dim_feedforward: 4 layers with 1536-wide feed-forward blocks by default, so the parameter
             count matches CasIL's (two transformers, an LSTM and the text projections) on the same data.
 

@@ -20,7 +20,7 @@ from lerobot_casil.policies.common.sequence import (
     push_history,
     window_validity,
 )
-from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
 
 
 class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
@@ -32,12 +32,8 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         config.validate_features()
         self.config = config
         if not config.tasks:
-            if dataset_meta is None:
-                raise ValueError(
-                    "A new BC policy needs its training dataset (for the task strings). Train it with "
-                    "lerobot-train, or load a trained one with --policy.path / from_pretrained."
-                )
-            config.tasks = dataset_tasks(dataset_meta)
+            # Built from its config alone (no dataset, no tasks given): one task, run whatever the env calls it.
+            config.tasks = dataset_tasks(dataset_meta) if dataset_meta is not None else [SINGLE_TASK]
         d, w = config.dim_model, config.history_length
         self.obs_encoder = ObservationEncoder(config)
         self.task_emb = nn.Embedding(len(config.tasks), d)

@@ -25,7 +25,10 @@ class CasILConfig(CommonPolicyConfig):
         priors_path: Cognition-prior file or folder (format and task matching: `lerobot_casil/priors.py`).
             None: `<dataset root>/cognition_priors/`, where `casil-collect` writes them.
         task_priors: {task string: [skill text, ...]}, filled from the prior files when training starts and
-            saved with the checkpoint, so evaluation and `from_pretrained` need no prior files. Leave empty.
+            saved with the checkpoint, so evaluation and `from_pretrained` need no prior files. Leave empty for
+            lerobot-train. A policy built from its config alone (no dataset, as LeRobot's tooling does) takes
+            its tasks and skills from here, else from `priors_path`'s files (each with a `# task:` header),
+            else it is one task, "Do the task.", with one skill; the texts are embedded when it is built.
         text_encoder: Text model for the goal and skill texts: a Hub id or local folder of a `transformers`
             text model, or "hashing" (built-in, no weights, no semantics). Used only when training starts;
             the embeddings are stored in the checkpoint.

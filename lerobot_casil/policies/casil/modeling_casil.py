@@ -44,14 +44,15 @@ from lerobot_casil.policies.casil.skill_policy import SkillPolicy
 from lerobot_casil.policies.casil.targets import FrameTargets, SkillWindows
 from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.history import FrameMemory, training_frame_memory, with_history
-from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
+from lerobot_casil.policies.common.loading import CheckpointError, CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import masked_action_loss, push_history, window_validity
-from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
 from lerobot_casil.priors import (
     DATASET_PRIORS_DIRNAME,
     PriorFileError,
     load_task_priors,
     option_vocabulary,
+    read_priors_without_dataset,
     skill_index,
 )
 from lerobot_casil.text import embed_texts
@@ -82,10 +83,10 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        if not config.task_priors:
+        if not config.task_priors and dataset_meta is not None:
             goal, opt = self._read_priors(dataset_meta)
         elif config.text_feature_dim <= 0:
-            raise ValueError("config.task_priors is set but text_feature_dim is not: the checkpoint is incomplete.")
+            goal, opt = self._priors_from_config()
         else:
             # Placeholders of the right shape; the checkpoint's weights fill them.
             goal = torch.zeros(len(config.task_priors), config.text_feature_dim)
@@ -115,21 +116,45 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     # ------------------------------------------------------------------ setup
     def _read_priors(self, dataset_meta) -> tuple[Tensor, Tensor]:
         """Fresh training run: read the dataset's prior files into the config; return (goal, option) embeddings."""
-        if dataset_meta is None:
-            raise ValueError(
-                "A new CasIL policy needs its training dataset (for the task strings and cognition priors). "
-                "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained (a "
-                "checkpoint's config.json holds its task_priors; if loading one gave this error, that file has "
-                "none and the checkpoint is incomplete)."
-            )
         tasks = dataset_tasks(dataset_meta)
         path = self.config.priors_path or Path(dataset_meta.root) / DATASET_PRIORS_DIRNAME
         self.config.task_priors = load_task_priors(path, tasks)
-        vocab = option_vocabulary(self.config.task_priors)
-        emb = embed_texts(tasks + vocab, self.config.text_encoder)
-        self.config.text_feature_dim = int(emb.shape[1])
         logger.info(f"CasIL priors: {self.config.task_priors}")
+        return self._embed_priors()
+
+    def _priors_from_config(self) -> tuple[Tensor, Tensor]:
+        """A policy built from its config alone (no dataset): its tasks and skills are `task_priors`, else the
+        prior files of `priors_path` (each with a `# task:` header), else one task, SINGLE_TASK, with one skill,
+        the whole task. The texts are embedded now, so the policy is complete."""
+        if not self.config.task_priors:
+            if self.config.priors_path:
+                self.config.task_priors = read_priors_without_dataset(self.config.priors_path)
+            else:
+                logger.info(f"CasIL built without a dataset or priors: one task, {SINGLE_TASK!r}, with one skill.")
+                self.config.task_priors = {SINGLE_TASK: [SINGLE_TASK]}
+        return self._embed_priors()
+
+    def _embed_priors(self) -> tuple[Tensor, Tensor]:
+        tasks = list(self.config.task_priors)
+        emb = embed_texts(tasks + option_vocabulary(self.config.task_priors), self.config.text_encoder)
+        self.config.text_feature_dim = int(emb.shape[1])
         return emb[: len(tasks)].clone(), emb[len(tasks) :].clone()  # clones: safetensors refuses shared storage
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *args, config=None, **kwargs):
+        folder = Path(pretrained_name_or_path)
+        if config is None and (folder / "config.json").is_file():
+            try:
+                saved = json.loads((folder / "config.json").read_text())
+            except ValueError:
+                saved = {}  # CheckpointLoadingMixin names the bad file
+            if saved.get("type") == cls.name and not saved.get("task_priors"):
+                raise CheckpointError(
+                    f"{folder / 'config.json'} has no task_priors: the checkpoint is incomplete (a trained CasIL "
+                    "checkpoint stores its tasks and skills there). Re-copy it, or train a new policy on its training "
+                    "dataset."
+                )
+        return super().from_pretrained(pretrained_name_or_path, *args, config=config, **kwargs)
 
     def _build_task_tables(self) -> None:
         k_max = max(len(s) for s in self.config.task_priors.values())

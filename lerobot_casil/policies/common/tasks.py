@@ -8,6 +8,11 @@ from torch import Tensor
 logger = logging.getLogger(__name__)
 
 
+# The one task of a policy built from its config alone, with no dataset and no tasks given (LeRobot's tooling
+# builds policies that way); a single-task policy runs its task whatever the env calls it (`TaskResolver`).
+SINGLE_TASK = "Do the task."
+
+
 def dataset_tasks(dataset_meta) -> list[str]:
     """The dataset's task strings ordered by task_index."""
     if dataset_meta.tasks is None or len(dataset_meta.tasks) == 0:

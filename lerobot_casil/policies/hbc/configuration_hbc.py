@@ -22,10 +22,12 @@ class HBCConfig(CommonPolicyConfig):
             Longer windows see more option switches; LeRobot loads each window per sample, so data loading
             grows with it. At run time H-BC needs only the current observation and the previous option.
         num_options: K. 0 (default): the number of distinct skill lines in the task's cognition-prior files
-            (read once when training starts; their texts are not used), then saved here.
+            (read once when training starts; their texts are not used), then saved here. Built from its config
+            alone (no dataset): the skills of `priors_path`'s files (each with a `# task:` header), else 1.
         priors_path: Cognition-prior file or folder used only to count the skills, as for CasIL. None:
             `<dataset root>/cognition_priors/`.
-        tasks: The training dataset's task strings, filled when training starts and saved. Leave empty.
+        tasks: The training dataset's task strings, filled when training starts and saved. Leave empty for
+            lerobot-train; without a dataset: these tasks, else those of `priors_path`, else "Do the task.".
         n_layers / dim_model: Hidden layers and width of each MLP (the option-transition policy and the
             low-level policies); 3 x 384 by default, which gives about CasIL's parameter count.
         min_log_std / max_log_std: Range of the learned per-option, per-dimension log standard deviations of

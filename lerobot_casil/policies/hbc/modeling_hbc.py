@@ -31,9 +31,14 @@ from lerobot_casil.policies.common.encoders import ObservationEncoder, observati
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import window_validity
-from lerobot_casil.policies.common.tasks import TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
-from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors, option_vocabulary
+from lerobot_casil.priors import (
+    DATASET_PRIORS_DIRNAME,
+    load_task_priors,
+    option_vocabulary,
+    read_priors_without_dataset,
+)
 
 NEG_INF = -1e9  # finite "log 0": keeps logsumexp and its gradient NaN-free
 
@@ -91,11 +96,16 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         self.reset()
 
     def _read_dataset(self, dataset_meta) -> None:
+        """Tasks and skill count from the training dataset and its prior files; built from its config alone (no
+        dataset): the config's tasks (default one, SINGLE_TASK) and `num_options` (default: the number of distinct
+        skills in `priors_path`'s files, else 1)."""
         if dataset_meta is None:
-            raise ValueError(
-                "A new H-BC policy needs its training dataset (for the task strings and the number of skills). "
-                "Train it with lerobot-train, or load a trained one with --policy.path / from_pretrained."
-            )
+            if self.config.num_options == 0:
+                priors = read_priors_without_dataset(self.config.priors_path) if self.config.priors_path else {}
+                self.config.num_options = len(option_vocabulary(priors)) if priors else 1
+                self.config.tasks = self.config.tasks or list(priors)
+            self.config.tasks = self.config.tasks or [SINGLE_TASK]
+            return
         self.config.tasks = self.config.tasks or dataset_tasks(dataset_meta)
         if self.config.num_options == 0:
             path = self.config.priors_path or Path(dataset_meta.root) / DATASET_PRIORS_DIRNAME
