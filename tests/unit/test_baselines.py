@@ -78,11 +78,12 @@ def test_a_policy_type_name_taken_by_another_package_is_refused():
     assert register_policy_type("bc")(BCConfig) is BCConfig  # re-registering the same class is harmless
 
 
-def test_new_baseline_without_dataset_is_a_clear_error():
+def test_new_baseline_without_dataset_uses_the_config_or_a_single_task():
     from lerobot.configs import FeatureType, PolicyFeature
 
     from lerobot_casil.policies.bc.configuration_bc import BCConfig
     from lerobot_casil.policies.bc.modeling_bc import BCPolicy
+    from lerobot_casil.policies.common.tasks import SINGLE_TASK
     from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
     from lerobot_casil.policies.hbc.modeling_hbc import HBCPolicy
 
@@ -90,8 +91,12 @@ def test_new_baseline_without_dataset_is_a_clear_error():
         cfg = config_cls(device="cpu")
         cfg.input_features = {"observation.state": PolicyFeature(FeatureType.STATE, (3,))}
         cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
-        with pytest.raises(ValueError, match="needs its training dataset"):
-            policy_cls(cfg)
+        assert policy_cls(cfg).config.tasks == [SINGLE_TASK]
+    cfg = HBCConfig(device="cpu", tasks=["Open.", "Close."], num_options=3)
+    cfg.input_features = {"observation.state": PolicyFeature(FeatureType.STATE, (3,))}
+    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
+    policy = HBCPolicy(cfg)
+    assert policy.config.tasks == ["Open.", "Close."] and policy.log_std.shape == (3, 2)
 
 
 def test_invalid_hbc_settings_are_refused():

@@ -46,19 +46,6 @@ def test_episode_shorter_than_its_skills_is_a_clear_error(fetch_dataset, tmp_pat
         make_casil(fetch_dataset, priors_path=str(f))
 
 
-def test_new_policy_without_dataset_is_a_clear_error():
-    from lerobot_casil.policies.casil.configuration_casil import CasILConfig
-    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
-
-    cfg = CasILConfig(device="cpu")
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    cfg.input_features = {"observation.state": PolicyFeature(FeatureType.STATE, (3,))}
-    cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
-    with pytest.raises(ValueError, match="needs its training dataset"):
-        CasILPolicy(cfg)
-
-
 def test_image_observations_train_and_act(tmp_path):
     from lerobot_casil.bench.collect import collect
 

@@ -194,3 +194,18 @@ def test_single_task_default_is_documented_and_runs_any_task():
     assert policy.config.task_priors == {SINGLE_TASK: [SINGLE_TASK]}
     policy.eval()
     policy.select_action({**_observation(), "task": ["Something else."]})  # a single-task policy runs it anyway
+
+
+@pytest.mark.parametrize("policy_type", TYPES)
+def test_config_class_is_the_init_annotation(policy_type):
+    """LeRobot's test_get_policy_and_config_classes: the config class is what `__init__`'s `config` annotation
+    names (a string annotation, from `from __future__ import annotations`, would fail it)."""
+    import inspect
+
+    from lerobot.policies.factory import get_policy_class, make_policy_config
+
+    import lerobot_casil  # noqa: F401  (registers the types, as LeRobot's CLIs do for installed plugins)
+
+    cls = get_policy_class(policy_type)
+    annotation = inspect.signature(cls.__init__).parameters["config"].annotation
+    assert issubclass(make_policy_config(policy_type).__class__, annotation)
