@@ -72,7 +72,7 @@ def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset):
     frames, kwargs, _ = _maze_alignment_case(maze_dataset)
     meta, tasks = _meta(maze_dataset)
     priors = {tasks[0]: ["A.", "B.", "C.", "D."]}
-    result = align_dataset(maze_dataset, meta.features, tasks, priors, use_cache=False, neighbours=0)
+    result = align_dataset(maze_dataset, meta.features, tasks, priors, "controller_em", use_cache=False, neighbours=0)
     linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
     assert [result.starts[e] for e in sorted(result.starts)] == [list(s) for s in linear]
     data = load_episode_arrays(maze_dataset, meta.features)

@@ -346,15 +346,18 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     def _command(self, command: SkillCommand) -> None:
         self._pending_commands.append(command)
         if self._state is not None:
-            self._pending_commands = self._apply_commands(self._state, self._pending_commands)
+            self._apply_pending(self._state)
+
+    def _apply_pending(self, state: RolloutState) -> None:
+        """Apply the pending commands to `state` and forget them (a bad command raises and is dropped, not
+        retried at every later step)."""
+        commands, self._pending_commands = self._pending_commands, []
+        self._apply_commands(state, commands)
 
     @torch.inference_mode()  # the rollout state is made of inference tensors, which only change in this mode
-    def _apply_commands(self, state: RolloutState, commands: list[SkillCommand]) -> list[SkillCommand]:
-        """Apply `commands` to `state`; returns what is left pending (nothing: a bad command is dropped, not
-        retried)."""
+    def _apply_commands(self, state: RolloutState, commands: list[SkillCommand]) -> None:
         for command in commands:
             state.apply(command, self.resolve_skill)
-        return []
 
     def _new_state(self, task: Tensor) -> RolloutState:
         option_emb, task_queries = self._run_time_tables()
@@ -382,9 +385,10 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         else:
             st = self._state if commit else copy.deepcopy(self._state)
         if self._pending_commands:
-            left = self._apply_commands(st, self._pending_commands if commit else copy.deepcopy(self._pending_commands))
             if commit:
-                self._pending_commands = left
+                self._apply_pending(st)
+            else:
+                self._apply_commands(st, copy.deepcopy(self._pending_commands))
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
