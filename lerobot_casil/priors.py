@@ -154,8 +154,10 @@ def load_task_priors(priors_path: str | Path, tasks: list[str]) -> dict[str, lis
             )
     else:
         raise PriorFileError(
-            f"Cognition priors not found at {priors_path}: pass --policy.priors_path=<file or folder> "
-            f"(one '*.txt' file per task, see lerobot_casil/priors.py for the format)."
+            f"Cognition priors not found at {priors_path}: pass --policy.priors_path=<file or folder> (lerobot-train) "
+            f"or --priors (casil-annotate), one '*.txt' file per task (format: lerobot_casil/priors.py). A dataset "
+            f"written by lerobot-edit-dataset does not carry the original's cognition_priors/ folder: copy it over "
+            f"or point to it."
         )
 
     by_task: dict[str, PriorFile] = {}
