@@ -38,7 +38,7 @@ from lerobot_casil.alignment import DEFAULT_CLIP_MODEL, Alignment, align_dataset
 from lerobot_casil.alignment.controller_em import controller_em_align
 from lerobot_casil.alignment.scoring import PHASES_FILENAME, true_starts
 from lerobot_casil.bench.alignment_cost import cost
-from lerobot_casil.bench.collect import ENVS, collect
+from lerobot_casil.bench.collect import ENVS, collect, reuse_or_build
 
 PARAPHRASES = {
     "fetch": [
@@ -67,14 +67,8 @@ GOAL_ERROR_PCT, GOAL_ACCURACY = 3.0, 0.95
 def dataset(env: str, episodes: int, work: Path, images: bool, seed: int = 0) -> Path:
     # The seed is in the folder name, so a dataset of another seed is never reused by mistake.
     root = work / f"{env}{'_images' if images else ''}{f'_seed{seed}' if seed else ''}"
-    if root.exists():
-        have = LeRobotDatasetMetadata("local/report", root=root).total_episodes
-        if have >= episodes:
-            return root
-        raise SystemExit(f"{root} holds {have} episodes, fewer than {episodes}: delete it to recollect.")
-    print(f"[alignment_report] collecting {episodes} {env} demos into {root}", flush=True)
-    collect(env, episodes, root, f"local/casil_{env}", seed=seed, images=images, progress=False)
-    return root
+    build = lambda: collect(env, episodes, root, f"local/casil_{env}", seed=seed, images=images, progress=False)  # noqa: E731
+    return reuse_or_build(root, episodes, build, env)
 
 
 def score(result, phases: dict, canonical: list[int]) -> dict:

@@ -33,6 +33,7 @@ from lerobot_casil.alignment import DEFAULT_ALIGNER, align_dataset, starts_to_la
 from lerobot_casil.alignment.scoring import read_expert_phases, true_starts
 from lerobot_casil.alignment.subtasks import read_subtask_rows
 from lerobot_casil.bench.alignment_cost import cost
+from lerobot_casil.bench.collect import reuse_or_build
 from lerobot_casil.bench.skill_suite import SUITE, build_task
 from lerobot_casil.priors import DATASET_PRIORS_DIRNAME, load_task_priors
 
@@ -41,15 +42,7 @@ GOAL_ACCURACY, GOAL_ERROR_PCT = 95.0, 3.0
 
 
 def task_dataset(name: str, work: Path, episodes: int) -> Path:
-    root = work / name
-    if root.exists():
-        have = LeRobotDatasetMetadata("local/report", root=root).total_episodes
-        if have >= episodes:
-            return root
-        raise SystemExit(f"{root} holds {have} episodes, fewer than {episodes}: delete it to rebuild.")
-    print(f"[skill_finding] building {episodes} demos of {name} into {root}", flush=True)
-    build_task(name, root, episodes)
-    return root
+    return reuse_or_build(work / name, episodes, lambda: build_task(name, work / name, episodes), name)
 
 
 def score_starts(starts: dict[int, list[int]], phases: dict) -> tuple[float, float]:

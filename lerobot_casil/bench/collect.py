@@ -266,3 +266,18 @@ def write_demo_dataset(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def reuse_or_build(root: Path, episodes: int, build: Callable[[], object], what: str) -> Path:
+    """`root` if it already holds at least `episodes` episodes, else `build()` it there (reports reuse their
+    datasets); a folder with fewer episodes is an error, not silently extended."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    if root.exists():
+        have = LeRobotDatasetMetadata("local/report", root=root).total_episodes
+        if have >= episodes:
+            return root
+        raise SystemExit(f"{root} holds {have} episodes, fewer than {episodes}: delete it to rebuild.")
+    print(f"building {episodes} demos of {what} into {root}", flush=True)
+    build()
+    return root
