@@ -156,11 +156,11 @@ def hierarchical_hmm_align(
     for i, x in enumerate(episodes):
         if len(x) < num_skills:
             raise AlignmentError(f"episode {i} has {len(x)} frames, fewer than its {num_skills} skills")
+    if num_skills == 1:
+        return [np.zeros(1, dtype=np.int64) for _ in episodes], [np.zeros((len(x), 1)) for x in episodes]
     features = frame_features(episodes, with_changes)
     equal = [uniform_starts(len(x), num_skills) for x in features]
     model = SkillGaussians(num_skills, random_offsets, var_floor)
-    if num_skills == 1:
-        return equal, [np.zeros((len(x), 1)) for x in features]
     candidates = [viterbi_em(features, equal, model)]
     if random_offsets:
         shared_starts, _ = viterbi_em(features, equal, SkillGaussians(num_skills, False, var_floor))

@@ -24,6 +24,7 @@ MAX_SPEED = 0.5  # m/s at a full velocity command
 LAG = 0.3  # fraction of the gap between command and velocity closed per frame
 GRIP_RATE = 0.01  # metres of finger width per frame
 OPEN, CLOSED = 0.08, 0.0
+ROBOT_STATE_DIM, ENV_STATE_DIM, ACTION_DIM = 7, 6, 4  # `Scene.robot_state`, `Scene.env_state`, the command
 BLOCK_WIDTH = 0.04
 
 
@@ -101,6 +102,9 @@ class Expert:
 
     def done(self, k: int, scene: Scene, frames: int) -> bool:
         raise NotImplementedError
+
+    def after_step(self, scene: Scene) -> None:
+        """Scene physics particular to the task, after each step (e.g. contact)."""
 
 
 class Reach(Expert):
@@ -276,6 +280,9 @@ class Push(Expert):
             return np.linalg.norm(self._behind(scene) - scene.pos) < 0.01
         return np.linalg.norm(scene.block[:2] - scene.target[:2]) < 0.015
 
+    def after_step(self, scene):
+        push_contact(scene)
+
 
 def push_contact(scene: Scene) -> None:
     """A pusher in contact with the block (within 3.5 cm, at its height) drags it along with its own motion:
@@ -314,8 +321,7 @@ def rollout(name: str, seed: int, env_state: bool, action_noise: float = 0.05, m
         frames.append(frame)
         phases.append(k)
         step(scene, action)
-        if name == "push":
-            push_contact(scene)
+        expert.after_step(scene)
         in_skill += 1
         if expert.done(k, scene, in_skill):
             k, in_skill = k + 1, 0

@@ -73,10 +73,12 @@ def build_task(name: str, root: str | Path, num_episodes: int, seed: int = 0, pr
             kept += 1
             yield task, out[0], out[1]
 
-    state_dim = 7
-    features = {"observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None}}
+    def feature(dim):
+        return {"dtype": "float32", "shape": (dim,), "names": None}
+
+    features = {"observation.state": feature(kinematic_tasks.ROBOT_STATE_DIM)}
     if env_state:
-        features["observation.environment_state"] = {"dtype": "float32", "shape": (6,), "names": None}
-    features["action"] = {"dtype": "float32", "shape": (4,), "names": None}
+        features["observation.environment_state"] = feature(kinematic_tasks.ENV_STATE_DIM)
+    features["action"] = feature(kinematic_tasks.ACTION_DIM)
     write_demo_dataset(root, repo_id, kinematic_tasks.FPS, "point_gripper", features, episodes(), {task: priors})
     return root

@@ -141,20 +141,14 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         return emb[: len(tasks)].clone(), emb[len(tasks) :].clone()  # clones: safetensors refuses shared storage
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, *args, config=None, **kwargs):
-        folder = Path(pretrained_name_or_path)
-        if config is None and (folder / "config.json").is_file():
-            try:
-                saved = json.loads((folder / "config.json").read_text())
-            except ValueError:
-                saved = {}  # CheckpointLoadingMixin names the bad file
-            if saved.get("type") == cls.name and not saved.get("task_priors"):
-                raise CheckpointError(
-                    f"{folder / 'config.json'} has no task_priors: the checkpoint is incomplete (a trained CasIL "
-                    "checkpoint stores its tasks and skills there). Re-copy it, or train a new policy on its training "
-                    "dataset."
-                )
-        return super().from_pretrained(pretrained_name_or_path, *args, config=config, **kwargs)
+    def _check_saved_config(cls, folder: Path, saved: dict) -> None:
+        # Without it, loading would build the single-task default and fail on the weights' shapes.
+        if not saved.get("task_priors"):
+            raise CheckpointError(
+                f"{folder / 'config.json'} has no task_priors: the checkpoint is incomplete (a trained CasIL "
+                "checkpoint stores its tasks and skills there). Re-copy it, or train a new policy on its training "
+                "dataset."
+            )
 
     def _build_task_tables(self) -> None:
         k_max = max(len(s) for s in self.config.task_priors.values())
@@ -370,10 +364,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         """The action the current skill state implies for this observation, for every env in the batch:
         (B, 1, action_dim). Changes nothing: the skill state advances only in `select_action`, so calling this
         any number of times (to inspect, or from a second consumer) leaves the rollout as it was."""
-        actions, _ = self._step(batch, commit=False)
-        return actions
+        return self._step(batch, commit=False)
 
-    def _step(self, batch: dict[str, Tensor], commit: bool) -> tuple[Tensor, RolloutState]:
+    def _step(self, batch: dict[str, Tensor], commit: bool) -> Tensor:
         """One closed-loop step from the current state. `commit`: the step's state becomes the policy's (and
         pending skill commands are consumed); otherwise it runs on a copy and the policy is left unchanged."""
         cfg = self.config
@@ -388,7 +381,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             if commit:
                 self._apply_pending(st)
             else:
-                self._apply_commands(st, copy.deepcopy(self._pending_commands))
+                self._apply_commands(st, self._pending_commands)  # commands are read, not changed
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
@@ -419,7 +412,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
                                      cfg.max_duration_factor)
         if commit:
             self._state = st
-        return actions[:, -1:], st
+        return actions[:, -1:]
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -427,7 +420,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         step (closed loop), so no queue."""
         if self.training:  # switching modes walks every module (~0.4 ms), so only when needed
             self.eval()
-        return self._step(batch, commit=True)[0][:, 0]
+        return self._step(batch, commit=True)[:, 0]
 
     def current_skills(self) -> list[dict]:
         """The active skill of each env: {"position": k in the chain, "option": id, "text": skill text}."""

@@ -26,12 +26,11 @@ def _saved_features(folder: Path) -> dict | None:
         return None
 
 
-def _check_known_fields(folder: Path, config_class) -> None:
+def _check_known_fields(folder: Path, saved: dict, config_class) -> None:
     """A config.json with fields this version's config does not have was written by another version of the
     plugin (or edited by hand); say so, instead of draccus' list of decoding errors."""
     import dataclasses
 
-    saved = json.loads((folder / "config.json").read_text())
     known = {f.name for f in dataclasses.fields(config_class)} | {"type"}
     unknown = sorted(set(saved) - known)
     if unknown:
@@ -57,18 +56,23 @@ class CheckpointLoadingMixin:
         folder = Path(pretrained_name_or_path)
         if config is None and (folder / "config.json").is_file():
             try:
-                saved_type = json.loads((folder / "config.json").read_text()).get("type")
+                saved = json.loads((folder / "config.json").read_text())
             except ValueError as e:
                 raise CheckpointError(f"{folder / 'config.json'} is not valid JSON ({e}); re-copy the checkpoint.") from e
-            if saved_type == cls.name:
-                _check_known_fields(folder, cls.config_class)
+            saved_type = saved.get("type")
             if saved_type != cls.name:
                 raise CheckpointError(
                     f"{folder} holds a {saved_type!r} checkpoint (its config.json says type {saved_type!r}), not a "
                     f"{cls.name!r} one. Load it with get_policy_class({saved_type!r}), or lerobot-eval "
                     "--policy.path, which picks the class from config.json."
                 )
+            _check_known_fields(folder, saved, cls.config_class)
+            cls._check_saved_config(folder, saved)
         return super().from_pretrained(pretrained_name_or_path, *args, config=config, **kwargs)
+
+    @classmethod
+    def _check_saved_config(cls, folder: Path, saved: dict) -> None:
+        """A policy type's own checks of a checkpoint's config.json (raise CheckpointError); none by default."""
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file, map_location, strict):

@@ -100,11 +100,9 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         dataset): the config's tasks (default one, SINGLE_TASK) and `num_options` (default: the number of distinct
         skills in `priors_path`'s files, else 1)."""
         if dataset_meta is None:
-            if self.config.num_options == 0:
-                priors = read_priors_without_dataset(self.config.priors_path) if self.config.priors_path else {}
-                self.config.num_options = len(option_vocabulary(priors)) if priors else 1
-                self.config.tasks = self.config.tasks or list(priors)
-            self.config.tasks = self.config.tasks or [SINGLE_TASK]
+            priors = read_priors_without_dataset(self.config.priors_path) if self.config.priors_path else {}
+            self.config.tasks = self.config.tasks or list(priors) or [SINGLE_TASK]
+            self.config.num_options = self.config.num_options or len(option_vocabulary(priors)) or 1
             return
         self.config.tasks = self.config.tasks or dataset_tasks(dataset_meta)
         if self.config.num_options == 0:
