@@ -221,3 +221,36 @@ def test_skill_suite_split_covers_the_suite_once():
     assert sorted(split["tuning"] + split["test"]) == sorted(SUITE)
     assert not set(split["tuning"]) & set(split["test"])
     assert sum(SUITE[t].robot_state_only for t in SUITE) * 2 >= len(SUITE)  # at least half: robot state only
+
+
+def test_a_finished_sub_env_stays_frozen_so_lerobot_eval_sums_only_its_own_episode():
+    """`lerobot-eval` steps a batch of envs until the last episode ends and sums every episode's rewards one
+    step past its end; a sub-env that finished early must then replay its terminal step with reward 0 (LeRobot's
+    FreezeAfterEpisodeEnd), not start a new episode whose first reward would be counted."""
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
+    from lerobot_casil.bench.envs.configs import CasILFetchEnv
+    from lerobot_casil.bench.experts.fetch import FetchExpert
+
+    vec = CasILFetchEnv().create_envs(n_envs=2)["casil_fetch"][0]
+    vec.reset(seed=[0, 1], options={NEW_ROLLOUT_OPTION: True})
+    expert = FetchExpert(seed=0)
+    expert.reset()
+    rewards, ended, end_obs = [], None, None
+    for step in range(vec.call("_max_episode_steps")[0]):
+        action = np.zeros((2, 4), dtype=np.float32)  # sub-env 1 idles to the time limit
+        action[0] = expert.act(vec.envs[0].unwrapped.raw_obs)[0]
+        obs, reward, terminated, truncated, _ = vec.step(action)
+        rewards.append(reward[0])
+        if ended is None and terminated[0]:
+            ended, end_obs = step, obs["agent_pos"][0].copy()
+        elif ended is not None:
+            assert np.array_equal(obs["agent_pos"][0], end_obs)
+        if truncated[1]:
+            break
+    assert ended is not None and ended < step, "the expert's sub-env should finish before the idle one"
+    assert all(r == 0.0 for r in rewards[ended + 1:])
+    # A new rollout thaws it.
+    obs, _ = vec.reset(seed=[2, 3], options={NEW_ROLLOUT_OPTION: True})
+    assert not np.array_equal(obs["agent_pos"][0], end_obs)
+    vec.close()

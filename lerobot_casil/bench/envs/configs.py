@@ -16,13 +16,17 @@ from lerobot_casil.bench.envs.base import OBS_TYPES
 
 
 def _vector_env(make_one, n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:
+    """`n_envs` copies of the env, each wrapped in LeRobot's `FreezeAfterEpisodeEnd` as LeRobot's own envs are:
+    `lerobot-eval` steps a batch until its last episode ends and sums each episode's rewards one step past its
+    end, so an unfrozen sub-env would add the first reward of a new, discarded episode (and cost its
+    simulation) whenever `--eval.batch_size` > 1."""
     from gymnasium.vector import AutoresetMode
+    from lerobot.envs.utils import freeze_after_episode_end
 
+    env_fns = [freeze_after_episode_end(make_one)] * n_envs
     if use_async_envs and n_envs > 1:
-        return gym.vector.AsyncVectorEnv(
-            [make_one] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP, context="forkserver"
-        )
-    return gym.vector.SyncVectorEnv([make_one] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
+        return gym.vector.AsyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.SAME_STEP, context="forkserver")
+    return gym.vector.SyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
 def _features(action_dim: int, state_dim: int, env_dim: int) -> dict[str, PolicyFeature]:
