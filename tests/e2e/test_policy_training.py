@@ -98,8 +98,10 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
             task = st.task
             if elapsed == 1:  # the generator chose this skill from its first observation
                 switches += 1
-                logits, _ = policy._cognition(task, tokens, valid, steps, torch.tensor([chain - 1]), option_emb)
-                assert int(logits.argmax(-1)) == option
+                executed = st.executed[:, : chain - 1]  # the options run before this one
+                logits, _ = policy._cognition(task, tokens, valid, steps, executed, torch.tensor([chain - 1]),
+                                              torch.tensor([True]), option_emb)
+                assert int(policy.task_option_ids[task, logits.argmax(-1)]) == option
             actions, _ = policy.low_level(option_emb[[option]], policy.goal_text_emb[task], tokens, valid, steps)
         torch.testing.assert_close(cached, actions[:, -1], rtol=1e-5, atol=1e-6)
         obs, *_ = env.step(policy_action_to_env(cached, meta))
@@ -157,22 +159,22 @@ def test_skill_order_config_is_applied_at_every_episode(trained):
         policy.config.skill_order = []
 
 
-def test_run_time_tables_are_cached_until_the_weights_change(trained):
+def test_run_time_option_embeddings_are_cached_until_the_weights_change(trained):
     policy, _, _ = trained
     original = {k: v.clone() for k, v in policy.state_dict().items()}
-    emb, queries = policy._run_time_tables()
-    assert policy._run_time_tables()[0] is emb  # cached
+    emb = policy._run_time_option_embeddings()
+    assert policy._run_time_option_embeddings() is emb  # cached
     changed = dict(original, **{"option_id_emb.weight": original["option_id_emb.weight"] + 1.0})
     try:
         policy.load_state_dict(changed)
-        new_emb, new_queries = policy._run_time_tables()
-        assert not torch.equal(new_emb, emb) and not torch.equal(new_queries, queries)
+        new_emb = policy._run_time_option_embeddings()
+        assert not torch.equal(new_emb, emb)
         with torch.no_grad():
             torch.testing.assert_close(new_emb, policy.option_embeddings())
     finally:
         policy.load_state_dict(original)
     with torch.no_grad():
-        torch.testing.assert_close(policy._run_time_tables()[0], emb)
+        torch.testing.assert_close(policy._run_time_option_embeddings(), emb)
 
 
 def _remaining_just_past_skill_ends(policy, meta, root) -> float:

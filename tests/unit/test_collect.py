@@ -151,18 +151,27 @@ def test_kitchen_orders_give_one_task_and_prior_file_per_order_in_that_order(tmp
     assert phases[0] == 0 and phases[-1] == 3 and np.all(np.diff(phases) >= 0)
 
 
-def test_kitchen_order_reaches_the_subtasks_in_the_commanded_order():
+@pytest.mark.parametrize("commanded, credit", [("3120", 4), ("0123", 1)])
+def test_kitchen_order_reaches_the_subtasks_in_the_commanded_order(commanded, credit):
+    """The expert does 3, 1, 2, 0; an env commanding that order credits all four and succeeds, one commanding
+    0123 credits only the microwave (the first of its order, done last) and does not succeed."""
+    from lerobot_casil.bench.envs.configs import CasILKitchenEnv
+    from lerobot_casil.bench.envs.kitchen import kitchen_task
+
     spec = ENVS["kitchen"](False, 96, 0.0, 0)
-    env = spec.make_env(max_episode_steps=360)
+    env = CasILKitchenEnv(order=commanded, episode_length=360).make_one()
+    assert env.task == kitchen_task([int(c) for c in commanded])[0]
     expert = spec.make_expert([3, 1, 2, 0])
     env.reset(seed=7)
-    done = False
+    done, total = False, 0.0
     while not done:
         action, _ = expert.act(env.raw_obs)
-        _, _, terminated, truncated, _ = env.step(action)
+        _, reward, terminated, truncated, info = env.step(action)
+        total += reward
         done = terminated or truncated
     env.close()
     assert env.completed == ["slide cabinet", "kettle", "light switch", "microwave"]
+    assert total == info["subtasks_in_order"] == credit and info["is_success"] == (credit == 4)
 
 
 @pytest.mark.parametrize(

@@ -164,6 +164,11 @@ class CasILKitchenEnv(_CasILEnvConfig):
     Args:
         init_joint_noise: largest perturbation of each arm joint at reset (rad).
         kettle_jitter: largest x/y shift of the kettle at reset (m).
+        order: the subtasks' commanded order as digits (0 microwave, 1 kettle, 2 light switch, 3 slide
+            cabinet), e.g. "2013": the env's task string (the goal text a policy reads) says that order, the
+            reward and `info["subtasks_in_order"]` count only subtasks done in it, and success is all four in
+            it. Empty (default): the prior's order 0123 as the task, any order credited. Orders other than 0123
+            take longer: raise `episode_length` to about 360.
         (obs_type, image_size, episode_length, action_noise, push_prob: see `_CasILEnvConfig`.)
     """
 
@@ -172,7 +177,13 @@ class CasILKitchenEnv(_CasILEnvConfig):
     episode_length: int = 280
     init_joint_noise: float = 0.03
     kettle_jitter: float = 0.02
+    order: str = ""
     features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(9, 18, 21))
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.order and sorted(self.order) != list("0123"):
+            raise ValueError(f"order lists each subtask digit 0-3 once (e.g. '2013'), got {self.order!r}")
 
     @property
     def gym_kwargs(self) -> dict:
@@ -180,6 +191,7 @@ class CasILKitchenEnv(_CasILEnvConfig):
             **super().gym_kwargs,
             "init_joint_noise": self.init_joint_noise,
             "kettle_jitter": self.kettle_jitter,
+            "order": [int(c) for c in self.order] if self.order else None,
         }
 
     def make_one(self) -> gym.Env:

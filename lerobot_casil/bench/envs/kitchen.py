@@ -61,8 +61,12 @@ class KitchenEnv(BenchmarkEnv):
         kettle_jitter: float = 0.02,
         action_noise: float = 0.0,
         push_prob: float = 0.0,
+        order: list[int] | None = None,
     ):
-        super().__init__(KITCHEN_TASK, obs_type, image_size, render_mode, max_episode_steps, action_noise, push_prob)
+        task = KITCHEN_TASK if order is None else kitchen_task(order)[0]
+        super().__init__(task, obs_type, image_size, render_mode, max_episode_steps, action_noise, push_prob)
+        # A commanded order: credit (reward, "subtasks_in_order") only for subtasks done in that order.
+        self.order = None if order is None else [KITCHEN_SUBTASKS[i] for i in order]
         import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
@@ -105,20 +109,26 @@ class KitchenEnv(BenchmarkEnv):
         raw = self._env._get_obs(robot)
         self._steps = 0
         self.completed = []
-        return self._obs(raw), {"is_success": False, "subtasks_completed": 0}
+        self.in_order = 0
+        return self._obs(raw), {"is_success": False, "subtasks_completed": 0, "subtasks_in_order": 0}
 
     def step(self, action):
         raw, _, _, _, info = self._env.step(self.perturb(action, pushed_dims=7))  # pushes move the arm only
         self._steps += 1
-        done_before = len(self.completed)
+        done_before, in_order_before = len(self.completed), self.in_order
         for name in info.get("step_task_completions", []):
             if name not in self.completed:
                 self.completed.append(name)
-        success = len(self.completed) == len(KITCHEN_SUBTASKS)
-        truncated = (not success) and self._steps >= self._max_episode_steps
-        info = {"is_success": success, "subtasks_completed": len(self.completed)}
-        # Reward: subtasks newly completed this step, so an episode's summed reward is its partial credit.
-        return self._obs(raw), float(len(self.completed) - done_before), success, truncated, info
+                if self.order is not None and self.in_order < len(self.order) and self.order[self.in_order] == name:
+                    self.in_order += 1  # the commanded order's next subtask
+        all_done = len(self.completed) == len(KITCHEN_SUBTASKS)
+        success = all_done if self.order is None else self.in_order == len(self.order)
+        truncated = (not all_done) and self._steps >= self._max_episode_steps
+        info = {"is_success": success, "subtasks_completed": len(self.completed), "subtasks_in_order": self.in_order}
+        # Reward: subtasks newly completed this step (in the commanded order, when one is given), so an
+        # episode's summed reward is its partial credit.
+        credit = len(self.completed) - done_before if self.order is None else self.in_order - in_order_before
+        return self._obs(raw), float(credit), all_done, truncated, info
 
     @property
     def unfinished_subtasks(self) -> list[str]:

@@ -29,6 +29,10 @@ class CasILConfig(CommonPolicyConfig):
             lerobot-train. A policy built from its config alone (no dataset, as LeRobot's tooling does) takes
             its tasks and skills from here, else from `priors_path`'s files (each with a `# task:` header),
             else it is one task, "Do the task.", with one skill; the texts are embedded when it is built.
+        extra_priors_path: Prior files (each with a `# task: <task string>` header) of tasks a *trained* policy
+            should also run, added when the checkpoint is loaded: `lerobot-eval --policy.path=CKPT
+            --policy.extra_priors_path=DIR` evaluates it on tasks (e.g. a new order of known skills) it was never
+            trained on, from their priors alone. The texts are embedded with `text_encoder`.
         text_encoder: Text model for the goal and skill texts: a Hub id or local folder of a `transformers`
             text model, or "hashing" (built-in, no weights, no semantics). Used only when training starts;
             the embeddings are stored in the checkpoint.
@@ -57,8 +61,9 @@ class CasILConfig(CommonPolicyConfig):
             termination ("0 steps left"): half the samples in the first this-many frames of a skill are
             conditioned on the previous skill instead, so a skill at run time still ends when it slightly
             misses its end state. 0: off (the low level sees only the frames inside each skill).
-        chain_dropout: Probability, per training sample, of hiding the option chain from the generator, so it
-            also learns to recognise the skill from the observations and the goal.
+        chain_dropout: Probability, per training sample, of hiding the option chain from the generator (a
+            learned "chain unknown" query, every prior slot's status unknown: not the same input as "nothing
+            run yet"), so it also learns to recognise the skill from the observations and the goal.
         gumbel_temperature: Temperature of the straight-through Gumbel-softmax (w/o-cognition mode).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps. In steps, so keep it well under the shortest skill: a threshold near the length
@@ -80,6 +85,7 @@ class CasILConfig(CommonPolicyConfig):
     # Cognition priors and text.
     priors_path: str | None = None
     task_priors: dict[str, list[str]] = field(default_factory=dict)
+    extra_priors_path: str | None = None
     text_encoder: str = MINILM_ID
     text_feature_dim: int = 0
     aligner: str = DEFAULT_ALIGNER

@@ -32,7 +32,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_casil.alignment import align_dataset
-from lerobot_casil.policies.casil.cognition import CognitionGenerator
+from lerobot_casil.policies.casil.cognition import TO_DO, CognitionGenerator, slot_status
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
 from lerobot_casil.policies.casil.model_card import (
     ALIGNMENT_SUMMARY_FILENAME,
@@ -58,6 +58,8 @@ from lerobot_casil.priors import (
 from lerobot_casil.text import embed_texts
 
 logger = logging.getLogger(__name__)
+NEW_TASK_HINT = ("To run it on a new task, give the task's prior: prior files with a '# task: <task string>' "
+                 "header in --policy.extra_priors_path, or policy.add_tasks({task: [skill, ...]}).")
 
 
 class CognitionPass(NamedTuple):
@@ -66,7 +68,7 @@ class CognitionPass(NamedTuple):
     windows: SkillWindows
     tokens: Tensor  # (B, W, d) encoded observations
     option_emb: Tensor  # (V, d)
-    logits: Tensor  # (B, V) generator scores
+    logits: Tensor  # (B, K) generator scores of the task's prior slots
     log_duration: Tensor  # (B,) predicted log(1 + H)
 
 
@@ -110,7 +112,58 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         self._frames: FrameMemory | None = None  # its frames, for the history windows (history_from_memory)
         if dataset_meta is not None:
             self.attach_dataset(dataset_meta)
-        self._task_ids = TaskResolver(self.tasks, "CasIL")
+        self._task_ids = TaskResolver(self.tasks, "CasIL", NEW_TASK_HINT)
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *args, **kwargs):
+        """LeRobot's loading, then the tasks of `config.extra_priors_path` that the checkpoint does not know are
+        added (`add_tasks`), so `lerobot-eval --policy.extra_priors_path=DIR` runs a trained policy on new tasks."""
+        policy = super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        if policy.config.extra_priors_path:
+            extra = read_priors_without_dataset(policy.config.extra_priors_path)
+            new = {t: s for t, s in extra.items() if t not in policy.config.task_priors}
+            if new:
+                policy.add_tasks(new)
+        return policy
+
+    def add_tasks(self, task_priors: dict[str, list[str]]) -> None:
+        """Teach a trained policy new tasks from their priors alone: {task string: [skill text, ...]}. The goal
+        and skill texts are embedded with the policy's `text_encoder`; a skill text the policy has never seen
+        gets no learned option vector (only its text embedding), so it is best if the new priors reorder or
+        recombine known skills. The generator reads the new prior's slots in order; nothing is retrained."""
+        clash = [t for t in task_priors if t in self.config.task_priors and self.config.task_priors[t] != task_priors[t]]
+        if clash:
+            raise PriorFileError(f"Tasks {clash} are already known to this policy with other priors: "
+                                 f"{ {t: self.config.task_priors[t] for t in clash} }.")
+        new = {t: list(s) for t, s in task_priors.items() if t not in self.config.task_priors}
+        if not new:
+            return
+        for task, skills in new.items():
+            if not skills:
+                raise PriorFileError(f"The prior of new task {task!r} lists no skills.")
+        device = self.goal_text_emb.device
+        new_options = [o for o in option_vocabulary(new) if o not in self.options]
+        emb = embed_texts(list(new) + new_options, self.config.text_encoder).to(device, self.goal_text_emb.dtype)
+        if emb.shape[1] != self.goal_text_emb.shape[1]:
+            raise PriorFileError(f"The text encoder {self.config.text_encoder!r} gives {emb.shape[1]}-d embeddings, "
+                                 f"the policy was trained on {self.goal_text_emb.shape[1]}-d ones.")
+        self.goal_text_emb = torch.cat([self.goal_text_emb, emb[: len(new)]])
+        self.option_text_emb = torch.cat([self.option_text_emb, emb[len(new) :]])
+        if new_options:  # unseen skills: a zero learned vector, the text embedding alone
+            old = self.option_id_emb
+            self.option_id_emb = nn.Embedding(old.num_embeddings + len(new_options), old.embedding_dim).to(device)
+            with torch.no_grad():
+                self.option_id_emb.weight.zero_()
+                self.option_id_emb.weight[: old.num_embeddings] = old.weight
+        self.config.task_priors = {**self.config.task_priors, **new}
+        self.tasks = list(self.config.task_priors)
+        self.options = option_vocabulary(self.config.task_priors)
+        self._build_task_tables()
+        self.task_option_ids = self.task_option_ids.to(device)
+        self.task_option_valid = self.task_option_valid.to(device)
+        self.task_num_skills = self.task_num_skills.to(device)
+        self._task_ids = TaskResolver(self.tasks, "CasIL", NEW_TASK_HINT)
         self.reset()
 
     # ------------------------------------------------------------------ setup
@@ -154,15 +207,12 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         k_max = max(len(s) for s in self.config.task_priors.values())
         ids = torch.zeros(len(self.tasks), k_max, dtype=torch.long)
         valid = torch.zeros(len(self.tasks), k_max, dtype=torch.bool)
-        allowed = torch.zeros(len(self.tasks), len(self.options), dtype=torch.bool)
         for t, task in enumerate(self.tasks):
             for k, skill in enumerate(self.config.task_priors[task]):
                 ids[t, k] = self.options.index(skill)
                 valid[t, k] = True
-                allowed[t, ids[t, k]] = True
         self.register_buffer("task_option_ids", ids, persistent=False)
         self.register_buffer("task_option_valid", valid, persistent=False)
-        self.register_buffer("task_option_allowed", allowed, persistent=False)
         self.register_buffer("task_num_skills", valid.sum(1), persistent=False)
 
     def attach_dataset(self, dataset_meta) -> None:
@@ -215,33 +265,23 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         """(V, d): text embedding of each skill (GLU-projected) plus a learned per-option vector."""
         return self.option_proj(self.option_text_emb) + self.option_id_emb.weight
 
-    def _cognition(self, task, tokens, valid, steps, chain_len, option_emb, queries=None):
-        chain = option_emb[self.task_option_ids[task]]  # (B, K, d)
-        return self.generator(
-            self.goal_text_emb[task],
-            tokens,
-            valid,
-            steps,
-            chain,
-            chain_len,
-            self.task_option_valid[task],
-            option_emb,
-            self.task_option_allowed[task],
-            queries,
-        )
+    def _cognition(self, task, tokens, valid, steps, executed, executed_len, chain_known, option_emb):
+        """Slot logits (B, K) and log(1 + H) (B,) for the samples' tasks, after the options `executed` (B, L) (the
+        first `executed_len` of each row; ignored where `chain_known` is False)."""
+        slot_options, slot_valid = self.task_option_ids[task], self.task_option_valid[task]  # (B, K)
+        status = slot_status(slot_options, slot_valid, executed, executed_len)
+        return self.generator(self.goal_text_emb[task], tokens, valid, steps, option_emb[slot_options], slot_valid,
+                              status, option_emb[executed], executed_len, chain_known)
 
-    def _run_time_tables(self) -> tuple[Tensor, Tensor]:
-        """(option embeddings (V, d), chain queries of every task (T, K+1, d)) for inference, recomputed only
-        when a parameter or buffer changed (each tensor's in-place version counter: optimizer steps and
+    def _run_time_option_embeddings(self) -> Tensor:
+        """Option embeddings (V, d) for inference, recomputed only when a parameter or buffer changed (each tensor's in-place version counter: optimizer steps and
         load_state_dict bump it) or the policy moved to another device or dtype."""
         key = (self.option_text_emb.device, self.option_text_emb.dtype,
                *(t._version for t in (*self.parameters(), self.option_text_emb, self.goal_text_emb)))
         cached = getattr(self, "_tables_cache", None)
         if cached is None or cached[0] != key:
-            option_emb = self.option_embeddings()
-            queries = self.generator.chain_queries(option_emb[self.task_option_ids])
-            self._tables_cache = cached = (key, option_emb, queries)
-        return cached[1], cached[2]
+            self._tables_cache = cached = (key, self.option_embeddings())
+        return cached[1]
 
     # ------------------------------------------------------------------ training
     def _cognition_pass(self, batch: dict[str, Tensor], chain_dropout: float = 0.0) -> CognitionPass:
@@ -257,10 +297,11 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         tokens = self.obs_encoder(observation_inputs(batch), (b, cfg.history_length))
 
         option_emb = self.option_embeddings()
-        chain_len = w.position  # the options run before this one, teacher-forced from the alignment
-        if chain_dropout > 0:
-            chain_len = torch.where(torch.rand(b, device=index.device) < chain_dropout, 0, chain_len)
-        logits, log_duration = self._cognition(w.task, tokens, w.valid, w.steps, chain_len, option_emb)
+        # The options run before this one, teacher-forced from the alignment: the prior's first `position` slots.
+        executed = self.task_option_ids[w.task]
+        chain_known = torch.rand(b, device=index.device) >= chain_dropout
+        logits, log_duration = self._cognition(w.task, tokens, w.valid, w.steps, executed, w.position, chain_known,
+                                               option_emb)
         return CognitionPass(w, tokens, option_emb, logits, log_duration)
 
     @torch.no_grad()
@@ -269,22 +310,22 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         chain so far is teacher-forced as in training, or hidden (`hide_chain`: the skill must be recognised
         from the goal and the observations alone, which the chain dropout of training teaches)."""
         p = self._cognition_pass(batch, chain_dropout=1.0 if hide_chain else 0.0)
-        return p.windows.option, p.logits.argmax(-1)
+        return p.windows.option, self.task_option_ids[p.windows.task, p.logits.argmax(-1)]
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg = self.config
         batch = with_history(self._frames, batch)  # (the cognition pass would do it too; the loss needs it)
         p = self._cognition_pass(batch, chain_dropout=cfg.chain_dropout if self.training else 0.0)
         w, b = p.windows, p.windows.option.shape[0]
-        cognition_loss = F.cross_entropy(p.logits, w.option)
+        cognition_loss = F.cross_entropy(p.logits, w.position)  # the slot of the prior that starts here
         duration_loss = F.mse_loss(p.log_duration, torch.log1p((w.end - w.start).float()))
 
         if cfg.cognition_weight > 0:
             option_vec = p.option_emb[w.option]  # teacher forcing with the aligned option
         else:
             # "w/o Cognition": the option is latent, sampled straight-through so the action loss trains F.
-            onehot = F.gumbel_softmax(p.logits, tau=cfg.gumbel_temperature, hard=True)
-            option_vec = onehot @ p.option_emb
+            onehot = F.gumbel_softmax(p.logits, tau=cfg.gumbel_temperature, hard=True)  # (B, K) over the slots
+            option_vec = torch.einsum("bk,bkd->bd", onehot, p.option_emb[self.task_option_ids[w.task]])
         ll_end, ll_valid, ll_steps = w.end, w.valid, w.steps
         if self.training and cfg.termination_overshoot > 0:
             option_vec, ll_end, ll_valid, ll_steps = self.targets.overshoot(
@@ -302,7 +343,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         loss = action_loss + cfg.termination_weight * (remaining_loss + duration_loss)
         if cfg.cognition_weight > 0:
             loss = loss + cfg.cognition_weight * cognition_loss
-        accuracy = (p.logits.argmax(-1) == w.option).float().mean()
+        accuracy = (p.logits.argmax(-1) == w.position).float().mean()
         return loss, {
             "action_loss": action_loss.item(),
             "cognition_loss": cognition_loss.item(),
@@ -354,10 +395,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             state.apply(command, self.resolve_skill)
 
     def _new_state(self, task: Tensor) -> RolloutState:
-        option_emb, task_queries = self._run_time_tables()
         commanded = [[self.resolve_skill(int(t), x) for x in self.config.skill_order] for t in task.tolist()]
-        return RolloutState.start(task, self.config.history_length, self.config.dim_model, option_emb, task_queries,
-                                  commanded)
+        return RolloutState.start(task, self.config.history_length, self.config.dim_model,
+                                  self._run_time_option_embeddings(), self.task_num_skills[task], commanded)
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -393,23 +433,25 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         option_emb = st.option_emb
         if bool(new.any()):  # the envs whose skill ended: the generator (or a command) picks the next one
             idx = new.nonzero().squeeze(1)
-            k_max = self.task_option_ids.shape[1]
+            task = st.task[idx]
             logits, log_duration = self._cognition(
-                st.task[idx], st.history[idx], valid[idx], steps[idx], st.chain[idx].clamp(max=k_max), option_emb,
-                st.queries[idx],
+                task, st.history[idx], valid[idx], steps[idx], st.executed[idx], st.chain[idx],
+                torch.ones_like(idx, dtype=torch.bool), option_emb,
             )
-            chosen = st.pop_commanded(idx.tolist(), logits.argmax(-1))
+            chosen = st.pop_commanded(idx.tolist(), self.task_option_ids[task, logits.argmax(-1)])
             st.option[idx] = chosen
-            st.first[idx] = self.low_level.condition(option_emb[chosen], self.goal_text_emb[st.task[idx]])
+            st.first[idx] = self.low_level.condition(option_emb[chosen], self.goal_text_emb[task])
             st.duration[idx] = torch.expm1(log_duration).clamp(min=1.0)
-            st.chain[idx] += 1
+            st.record(idx, chosen)
+            status = slot_status(self.task_option_ids[task], self.task_option_valid[task], st.executed[idx],
+                                 st.chain[idx])
+            st.todo[idx] = ((status == TO_DO) & self.task_option_valid[task]).sum(1)
             st.need_new = torch.zeros_like(new)
 
         actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
-        st.need_new = st.skill_ended(remaining, self.task_num_skills[st.task], cfg.termination_threshold,
-                                     cfg.max_duration_factor)
+        st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.max_duration_factor)
         if commit:
             self._state = st
         return actions[:, -1:]

@@ -30,6 +30,8 @@ class RolloutState:
 
     option: Tensor  # (B,) active option id
     chain: Tensor  # (B,) number of skills started so far (the option chain's length)
+    executed: Tensor  # (B, L >= max(chain)) the option ids started so far, in order (the option chain)
+    todo: Tensor  # (B,) slots of the task's prior that the chain has not done yet
     elapsed: Tensor  # (B,) steps spent in the active skill
     duration: Tensor  # (B,) the generator's predicted duration H of the active skill
     need_new: Tensor  # (B,) bool: call the generator before the next action
@@ -38,12 +40,11 @@ class RolloutState:
     task: Tensor  # (B,) task id
     option_emb: Tensor  # (V, d) option embeddings (recomputed only when the weights change)
     commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
-    queries: Tensor  # (B, K+1, d) the generator's chain queries for each env's task
     first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
 
     @classmethod
-    def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, task_queries: Tensor,
+    def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, num_skills: Tensor,
               commanded: list[list[int]]) -> "RolloutState":
         """The state at an episode's first step: no skill yet, so every env asks for one."""
         b, dev = task.shape[0], task.device
@@ -51,6 +52,8 @@ class RolloutState:
         return cls(
             option=zeros.clone(),
             chain=zeros.clone(),
+            executed=torch.zeros(b, int(num_skills.max()), dtype=torch.long, device=dev),
+            todo=num_skills.clone(),
             elapsed=zeros.clone(),
             duration=torch.ones(b, device=dev),
             need_new=torch.ones(b, dtype=torch.bool, device=dev),
@@ -59,7 +62,6 @@ class RolloutState:
             task=task,
             option_emb=option_emb,
             commanded=commanded,
-            queries=task_queries[task],
             first=torch.zeros(b, dim, device=dev),
             slot_age=torch.arange(window - 1, -1, -1, device=dev),
         )
@@ -83,9 +85,17 @@ class RolloutState:
                 chosen[j] = self.commanded[i].pop(0)
         return chosen
 
-    def skill_ended(self, remaining: Tensor, num_skills: Tensor, threshold: float, max_duration_factor: float) -> Tensor:
-        """(B,) bool: the active skill is over and another one follows (of the prior, or commanded)."""
-        has_next = self.chain < num_skills
+    def record(self, rows: Tensor, chosen: Tensor) -> None:
+        """Append the options `chosen` (started now) to the chains of `rows`."""
+        if int(self.chain.max()) >= self.executed.shape[1]:  # commanded detours can make a chain longer than K
+            self.executed = torch.cat([self.executed, torch.zeros_like(self.executed)], dim=1)
+        self.executed[rows, self.chain[rows]] = chosen
+        self.chain[rows] += 1
+
+    def skill_ended(self, remaining: Tensor, threshold: float, max_duration_factor: float) -> Tensor:
+        """(B,) bool: the active skill is over and another one follows (a slot of the prior still to do, or a
+        commanded skill)."""
+        has_next = self.todo > 0
         if any(self.commanded):  # commanded skills may go beyond the prior's K
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
         done = (remaining < threshold) | (self.elapsed >= max_duration_factor * self.duration)

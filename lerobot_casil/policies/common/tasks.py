@@ -29,9 +29,10 @@ class TaskResolver:
     an unknown task.
     """
 
-    def __init__(self, tasks: list[str], policy_name: str):
+    def __init__(self, tasks: list[str], policy_name: str, hint: str = ""):
         self.tasks = tasks
         self.policy_name = policy_name
+        self.hint = hint
         self._warned = False
 
     def __call__(self, batch: dict, b: int, device) -> Tensor:
@@ -50,5 +51,6 @@ class TaskResolver:
                     self._warned = True
                 ids.append(0)
             else:
-                raise ValueError(f"Unknown task {t!r}. This {self.policy_name} policy knows the tasks: {self.tasks}")
+                raise ValueError(f"Unknown task {t!r}. This {self.policy_name} policy knows the tasks: {self.tasks}. "
+                                 f"{self.hint}".rstrip())
         return torch.tensor(ids, dtype=torch.long, device=device)
