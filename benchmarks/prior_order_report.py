@@ -186,6 +186,18 @@ def main() -> None:
             slots = " / ".join(f"{100 * x:.0f}" for x in r["known_by_slot"])
             lines.append(f"| {cell['variant']} | {cell['seed']} | {order} | {'no' if order in HELD_OUT else 'yes'} | "
                          f"{r['starts']} | {100 * r['known']:.1f} % | {slots} | {100 * r['hidden']:.1f} % |")
+    summary = ["| variant | orders | seeds | next slot right, chain known (mean +- std over seeds) | first / 2nd / 3rd / "
+               "4th decision | chain hidden |", "|---|---|---|---|---|---|"]
+    for variant in args.variants:
+        runs = [c for c in cells.values() if c["variant"] == variant and c["steps"] == args.steps]
+        for label, group in (("held out (0213, 2013, 3012, 3210)", HELD_OUT), ("seen (0123, 1032, 2301, 3120)", SEEN_EVAL)):
+            known = [np.mean([c["orders"][o]["known"] for o in group]) for c in runs]
+            hidden = [np.mean([c["orders"][o]["hidden"] for o in group]) for c in runs]
+            by_slot = np.mean([[c["orders"][o]["known_by_slot"] for o in group] for c in runs], axis=(0, 1))
+            summary.append(f"| {variant} | {label} | {len(runs)} | {100 * np.mean(known):.1f} +- {100 * np.std(known):.1f} % "
+                           f"| {' / '.join(f'{100 * x:.0f}' for x in by_slot)} % "
+                           f"| {100 * np.mean(hidden):.1f} +- {100 * np.std(hidden):.1f} % |")
+    lines = summary + ["", "Per cell:", ""] + lines
     (args.out / "prior_order.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -416,6 +416,30 @@ def rollout_of_another_policy_type(ctx):
     return lambda: main(["--policy.path", str(path), "--env", "fetch", "--out", str(ctx.tmp / "r")])
 
 
+def kitchen_env_order_with_a_repeat(ctx):
+    from lerobot_casil.bench.envs.configs import CasILKitchenEnv
+
+    return lambda: CasILKitchenEnv(order="0113")
+
+
+def add_task_with_another_prior(ctx):
+    policy, _ = make_casil(ctx.dataset)
+    return lambda: policy.add_tasks({TASK: ["Move the gripper above the block."]})
+
+
+def extra_priors_path_without_task_headers(ctx):
+    from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
+
+    path = saved_checkpoint(ctx, "casil")
+    folder = ctx.tmp / "extra"
+    folder.mkdir()
+    (folder / "new.txt").write_text("Reach.\nGrasp.\n")
+    config = CasILConfig.from_pretrained(path)
+    config.extra_priors_path = str(folder)
+    return lambda: CasILPolicy.from_pretrained(path, config=config)
+
+
 CASES = {
     # name: (case, error, message regex)
     "prior_file_missing": (prior_file_missing, PriorFileError, "not found"),
@@ -482,6 +506,10 @@ CASES = {
     "annotate_unknown_aligner": (annotate_unknown_aligner, SystemExit, ""),
     "card_on_a_folder_without_checkpoint": (card_on_a_folder_without_checkpoint, SystemExit, "has no config.json"),
     "rollout_of_another_policy_type": (rollout_of_another_policy_type, SystemExit, "holds a 'bc' policy"),
+    "kitchen_env_order_with_a_repeat": (kitchen_env_order_with_a_repeat, ValueError, "each subtask digit 0-3 once"),
+    "add_task_with_another_prior": (add_task_with_another_prior, PriorFileError, "already known to this policy"),
+    "extra_priors_path_without_task_headers": (extra_priors_path_without_task_headers, PriorFileError,
+                                               "new.txt has no '# task: <task string>' header"),
 }
 
 
