@@ -16,10 +16,12 @@ Trained in-process with the config's optimizer preset; one cell per (variant, se
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 from itertools import permutations
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import torch
@@ -45,14 +47,17 @@ def dataset(root: Path, orders: list[str], per_order: int, seed: int) -> Path:
     return root
 
 
-def order_free(monkeypatch_target) -> None:
+@contextlib.contextmanager
+def order_free_slots():
     """The ablation: prior slots without their order (no slot position, only done / to do / unknown)."""
     from lerobot_casil.policies.casil import cognition as c
 
-    monkeypatch_target["slot_positions"] = c.slot_positions
-    monkeypatch_target["chain_codes"] = c.chain_codes
-    c.slot_positions = lambda k, d, device: torch.zeros(k, d, device=device)
-    c.chain_codes = lambda status, valid: torch.where(status == c.UNKNOWN, 0, 1 + (status == c.TO_DO).long())
+    def status_only(status, valid):
+        return torch.where(status == c.UNKNOWN, 0, 1 + (status == c.TO_DO).long())
+
+    with mock.patch.object(c, "slot_positions", lambda k, d, device: torch.zeros(k, d, device=device)), \
+            mock.patch.object(c, "chain_codes", status_only):
+        yield
 
 
 def train(root: Path, steps: int, seed: int, batch_size: int, text_encoder: str):
@@ -106,7 +111,8 @@ def decision_accuracy(policy, pre, root: Path) -> dict:
 
     meta = LeRobotDatasetMetadata("local/kitchen_orders", root=root)
     policy.attach_dataset(meta)
-    ds = LeRobotDataset("local/kitchen_orders", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, meta))
+    deltas = resolve_delta_timestamps(policy.config, meta)
+    ds = LeRobotDataset("local/kitchen_orders", root=root, delta_timestamps=deltas)
     t = policy.targets
     starts = [i for i in range(len(ds)) if int(t.start[i]) == int(t.frame[i])]
     policy.eval()
@@ -159,20 +165,13 @@ def main() -> None:
             if path.exists():
                 cells[path.stem] = json.loads(path.read_text())
                 continue
-            saved: dict = {}
-            if variant == "order_free_slots":
-                order_free(saved)
-            try:
+            ablation = order_free_slots() if variant == "order_free_slots" else contextlib.nullcontext()
+            with ablation:
                 t0 = time.time()
                 policy, pre = train(train_root, args.steps, seed, args.batch_size, args.text_encoder)
                 policy.add_tasks(dict(kitchen_task([int(c) for c in o]) for o in HELD_OUT))
                 cell = {"variant": variant, "seed": seed, "steps": args.steps,
                         "train_minutes": (time.time() - t0) / 60, "orders": decision_accuracy(policy, pre, eval_root)}
-            finally:
-                if saved:
-                    from lerobot_casil.policies.casil import cognition as c
-
-                    c.slot_positions, c.chain_codes = saved["slot_positions"], saved["chain_codes"]
             path.write_text(json.dumps(cell, indent=2))
             cells[path.stem] = cell
             print(f"[prior_order] {path.stem}: {json.dumps(cell['orders'])}", flush=True)
@@ -186,15 +185,16 @@ def main() -> None:
             slots = " / ".join(f"{100 * x:.0f}" for x in r["known_by_slot"])
             lines.append(f"| {cell['variant']} | {cell['seed']} | {order} | {'no' if order in HELD_OUT else 'yes'} | "
                          f"{r['starts']} | {100 * r['known']:.1f} % | {slots} | {100 * r['hidden']:.1f} % |")
-    summary = ["| variant | orders | seeds | next slot right, chain known (mean +- std over seeds) | first / 2nd / 3rd / "
-               "4th decision | chain hidden |", "|---|---|---|---|---|---|"]
+    summary = ["| variant | orders | seeds | next slot right, chain known (mean +- std over seeds) "
+               "| first / 2nd / 3rd / 4th decision | chain hidden |", "|---|---|---|---|---|---|"]
     for variant in args.variants:
         runs = [c for c in cells.values() if c["variant"] == variant and c["steps"] == args.steps]
-        for label, group in (("held out (0213, 2013, 3012, 3210)", HELD_OUT), ("seen (0123, 1032, 2301, 3120)", SEEN_EVAL)):
+        for label, group in ((f"held out ({', '.join(HELD_OUT)})", HELD_OUT), (f"seen ({', '.join(SEEN_EVAL)})", SEEN_EVAL)):
             known = [np.mean([c["orders"][o]["known"] for o in group]) for c in runs]
             hidden = [np.mean([c["orders"][o]["hidden"] for o in group]) for c in runs]
             by_slot = np.mean([[c["orders"][o]["known_by_slot"] for o in group] for c in runs], axis=(0, 1))
-            summary.append(f"| {variant} | {label} | {len(runs)} | {100 * np.mean(known):.1f} +- {100 * np.std(known):.1f} % "
+            summary.append(f"| {variant} | {label} | {len(runs)} "
+                           f"| {100 * np.mean(known):.1f} +- {100 * np.std(known):.1f} % "
                            f"| {' / '.join(f'{100 * x:.0f}' for x in by_slot)} % "
                            f"| {100 * np.mean(hidden):.1f} +- {100 * np.std(hidden):.1f} % |")
     lines = summary + ["", "Per cell:", ""] + lines

@@ -71,6 +71,7 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_casil.bench.envs.fetch import FetchPickPlaceEnv
+    from lerobot_casil.policies.casil.cognition import slot_status
     from lerobot_casil.policies.common.encoders import observation_inputs
 
     policy, meta, _ = trained
@@ -99,7 +100,9 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
             if elapsed == 1:  # the generator chose this skill from its first observation
                 switches += 1
                 executed = st.executed[:, : chain - 1]  # the options run before this one
-                logits, _ = policy._cognition(task, tokens, valid, steps, executed, torch.tensor([chain - 1]),
+                before = slot_status(policy.task_option_ids[task], policy.task_option_valid[task], executed,
+                                     torch.tensor([chain - 1]))
+                logits, _ = policy._cognition(task, tokens, valid, steps, before, executed, torch.tensor([chain - 1]),
                                               torch.tensor([True]), option_emb)
                 assert int(policy.task_option_ids[task, logits.argmax(-1)]) == option
             actions, _ = policy.low_level(option_emb[[option]], policy.goal_text_emb[task], tokens, valid, steps)

@@ -101,8 +101,8 @@ def test_without_slot_positions_unseen_orders_are_not_followed(marks, monkeypatc
     # The mutation: the prior's slots lose their place in the prior (the generator sees them as a set, each
     # marked only done / to do / unknown).
     monkeypatch.setattr(cognition, "slot_positions", lambda k, d, device: torch.zeros(k, d, device=device))
-    monkeypatch.setattr(cognition, "chain_codes",
-                        lambda status, valid: torch.where(status == cognition.UNKNOWN, 0, 1 + (status == cognition.TO_DO).long()))
+    monkeypatch.setattr(cognition, "chain_codes", lambda status, valid: torch.where(
+        status == cognition.UNKNOWN, 0, 1 + (status == cognition.TO_DO).long()))
     policy = trained_generator(marks / "train")
     accuracy = next_slot_accuracy(policy, marks / "held_out")
     print("next-slot accuracy without slot positions:", accuracy)

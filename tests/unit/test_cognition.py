@@ -43,8 +43,10 @@ def test_set_skill_enters_the_chain_the_next_decision_sees(fetch_dataset):
     st = policy._state
     forced = policy.resolve_skill(0, 2)
     assert int(st.chain[0]) == 2 and st.executed[0, :2].tolist()[-1] == forced
-    status = slot_status(policy.task_option_ids[st.task], policy.task_option_valid[st.task], st.executed, st.chain)
-    assert status[0, 2] == DONE
+    assert st.status[0, 2] == DONE
+    # The state's status, updated skill by skill, is the status of its chain.
+    assert torch.equal(st.status, slot_status(policy.task_option_ids[st.task], policy.task_option_valid[st.task],
+                                              st.executed, st.chain))
 
 
 def test_add_tasks_from_priors_alone_and_through_the_checkpoint(fetch_dataset, tmp_path):
@@ -74,7 +76,7 @@ def test_add_tasks_from_priors_alone_and_through_the_checkpoint(fetch_dataset, t
         loaded.add_tasks({new_task: priors})
 
 
-def rollout_task(policy, meta, task):
+def rollout_task(policy, meta, task, reset=True):
     """One step of the Fetch env under another task string."""
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
@@ -85,5 +87,18 @@ def rollout_task(policy, meta, task):
     obs, _ = FetchPickPlaceEnv().reset(seed=0)
     batch = preprocess_observation({k: v[None] for k, v in obs.items()})
     batch["task"] = [task]
-    policy.reset()
+    if reset:
+        policy.reset()
     return policy.select_action(pre(batch))
+
+
+def test_a_task_with_a_new_skill_text_added_after_acting_runs_that_skill(fetch_dataset):
+    policy, meta = make_casil(fetch_dataset, history_length=4)
+    priors = policy.config.task_priors[policy.tasks[0]]
+    rollout_task(policy, meta, policy.tasks[0])  # fills the run-time option embeddings
+    policy.add_tasks({"Wave, then do the task.": ["Wave at the camera.", *priors]})
+    assert policy.option_id_emb.num_embeddings == len(policy.options) == len(priors) + 1
+    policy.reset()
+    policy.set_skill("Wave at the camera.")
+    rollout_task(policy, meta, "Wave, then do the task.", reset=False)
+    assert policy.current_skill == "Wave at the camera."

@@ -15,9 +15,9 @@ The answer is a slot of the prior, not an entry of a fixed skill vocabulary, and
 position and its place relative to the chain: done, or the n-th slot still to do in the prior's order. "Which
 skill comes next" is then a property of the slot ("first still to do") that means the same in every prior, so
 a prior listing known skills in an order never demonstrated is followed without retraining, while the
-observations can still overrule it (a skill to repeat, one already done). The chain is the options that actually ran (in training the
-demo's aligned options, at run time the policy's own choices and any skills commanded by `set_skill`), so a
-detour shows up as a done slot out of order.
+observations can still overrule it (a skill to repeat, one already done). The chain is the options that
+actually ran (in training the demo's aligned options, at run time the policy's own choices and any skills
+commanded by `set_skill`), so a detour shows up as a done slot out of order.
 """
 
 import math
@@ -34,17 +34,23 @@ TO_DO, DONE, UNKNOWN = 0, 1, 2  # slot status
 MAX_TO_DO_RANK = 7  # slots further than this down the to-do list share one code
 
 
+def mark_run(status: Tensor, slot_options: Tensor, slot_valid: Tensor, option: Tensor, ran: Tensor) -> Tensor:
+    """`status` (B, K) after `option` (B,) ran in the rows where `ran` (B,) is True: it marks the first slot still
+    to do that holds it (so a skill listed twice is done twice); an option the prior does not list marks nothing."""
+    match = (slot_options == option[:, None]) & slot_valid & (status == TO_DO)  # (B, K)
+    first = match.float().argmax(1)  # the first matching slot (0 when none: masked out below)
+    rows = (ran & match.any(1)).nonzero().squeeze(1)
+    status = status.clone()
+    status[rows, first[rows]] = DONE
+    return status
+
+
 def slot_status(slot_options: Tensor, slot_valid: Tensor, executed: Tensor, executed_len: Tensor) -> Tensor:
     """(B, K) status of each prior slot after the options `executed` (B, L) (the first `executed_len` of each
-    row) ran: each executed option marks the first slot still to do that holds it (so a skill listed twice is
-    done twice), an option the prior does not list marks nothing."""
+    row) ran, in order (`mark_run` for each)."""
     status = torch.full_like(slot_options, TO_DO)
     for j in range(executed.shape[1]):
-        ran = j < executed_len  # (B,)
-        match = (slot_options == executed[:, j : j + 1]) & slot_valid & (status == TO_DO)  # (B, K)
-        first = match.float().argmax(1)  # the first matching slot (0 when none: masked out below)
-        rows = (ran & match.any(1)).nonzero().squeeze(1)
-        status[rows, first[rows]] = DONE
+        status = mark_run(status, slot_options, slot_valid, executed[:, j], j < executed_len)
     return status
 
 
@@ -112,7 +118,8 @@ class CognitionGenerator(nn.Module):
         fused = obs_tokens * (1 + gamma[:, None]) + beta[:, None] + self.obs_pos(obs_steps)
 
         status = torch.where(chain_known[:, None], status, UNKNOWN)
-        slot_tokens = slots + slot_positions(k, d, slots.device)[None] + self.slot_chain(chain_codes(status, slot_valid))
+        order = slot_positions(k, d, slots.device)[None] + self.slot_chain(chain_codes(status, slot_valid))
+        slot_tokens = slots + order  # (B, K, d)
 
         # LSTM over [start, e_1, ..., e_L]; its output at step n (causal) summarises the first n options.
         chain_out = self.chain_out(self.chain_lstm(torch.cat([self.chain_start.expand(b, 1, d), executed], 1))[0])

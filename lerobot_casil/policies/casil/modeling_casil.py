@@ -32,7 +32,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_casil.alignment import align_dataset
-from lerobot_casil.policies.casil.cognition import TO_DO, CognitionGenerator, slot_status
+from lerobot_casil.policies.casil.cognition import DONE, TO_DO, CognitionGenerator
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
 from lerobot_casil.policies.casil.model_card import (
     ALIGNMENT_SUMMARY_FILENAME,
@@ -132,11 +132,12 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         and skill texts are embedded with the policy's `text_encoder`; a skill text the policy has never seen
         gets no learned option vector (only its text embedding), so it is best if the new priors reorder or
         recombine known skills. The generator reads the new prior's slots in order; nothing is retrained."""
-        clash = [t for t in task_priors if t in self.config.task_priors and self.config.task_priors[t] != task_priors[t]]
+        known = self.config.task_priors
+        clash = [t for t in task_priors if t in known and known[t] != task_priors[t]]
         if clash:
             raise PriorFileError(f"Tasks {clash} are already known to this policy with other priors: "
-                                 f"{ {t: self.config.task_priors[t] for t in clash} }.")
-        new = {t: list(s) for t, s in task_priors.items() if t not in self.config.task_priors}
+                                 f"{ {t: known[t] for t in clash} }.")
+        new = {t: list(s) for t, s in task_priors.items() if t not in known}
         if not new:
             return
         for task, skills in new.items():
@@ -159,11 +160,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         self.config.task_priors = {**self.config.task_priors, **new}
         self.tasks = list(self.config.task_priors)
         self.options = option_vocabulary(self.config.task_priors)
-        self._build_task_tables()
-        self.task_option_ids = self.task_option_ids.to(device)
-        self.task_option_valid = self.task_option_valid.to(device)
-        self.task_num_skills = self.task_num_skills.to(device)
+        self._build_task_tables(device)
         self._task_ids = TaskResolver(self.tasks, "CasIL", NEW_TASK_HINT)
+        self._tables_cache = None  # new tensors can repeat the old ones' version counters
         self.reset()
 
     # ------------------------------------------------------------------ setup
@@ -203,7 +202,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
                 "dataset."
             )
 
-    def _build_task_tables(self) -> None:
+    def _build_task_tables(self, device=None) -> None:
         k_max = max(len(s) for s in self.config.task_priors.values())
         ids = torch.zeros(len(self.tasks), k_max, dtype=torch.long)
         valid = torch.zeros(len(self.tasks), k_max, dtype=torch.bool)
@@ -211,9 +210,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             for k, skill in enumerate(self.config.task_priors[task]):
                 ids[t, k] = self.options.index(skill)
                 valid[t, k] = True
-        self.register_buffer("task_option_ids", ids, persistent=False)
-        self.register_buffer("task_option_valid", valid, persistent=False)
-        self.register_buffer("task_num_skills", valid.sum(1), persistent=False)
+        self.register_buffer("task_option_ids", ids.to(device), persistent=False)
+        self.register_buffer("task_option_valid", valid.to(device), persistent=False)
 
     def attach_dataset(self, dataset_meta) -> None:
         """Align every episode of the dataset with its task's priors and build its per-frame training targets.
@@ -265,17 +263,18 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         """(V, d): text embedding of each skill (GLU-projected) plus a learned per-option vector."""
         return self.option_proj(self.option_text_emb) + self.option_id_emb.weight
 
-    def _cognition(self, task, tokens, valid, steps, executed, executed_len, chain_known, option_emb):
+    def _cognition(self, task, tokens, valid, steps, status, executed, executed_len, chain_known, option_emb):
         """Slot logits (B, K) and log(1 + H) (B,) for the samples' tasks, after the options `executed` (B, L) (the
-        first `executed_len` of each row; ignored where `chain_known` is False)."""
+        first `executed_len` of each row), which left the prior's slots in `status` (B, K); both are ignored
+        where `chain_known` is False."""
         slot_options, slot_valid = self.task_option_ids[task], self.task_option_valid[task]  # (B, K)
-        status = slot_status(slot_options, slot_valid, executed, executed_len)
         return self.generator(self.goal_text_emb[task], tokens, valid, steps, option_emb[slot_options], slot_valid,
                               status, option_emb[executed], executed_len, chain_known)
 
     def _run_time_option_embeddings(self) -> Tensor:
-        """Option embeddings (V, d) for inference, recomputed only when a parameter or buffer changed (each tensor's in-place version counter: optimizer steps and
-        load_state_dict bump it) or the policy moved to another device or dtype."""
+        """Option embeddings (V, d) for inference, recomputed only when a parameter or buffer changed (each
+        tensor's in-place version counter: optimizer steps and load_state_dict bump it) or the policy moved to
+        another device or dtype."""
         key = (self.option_text_emb.device, self.option_text_emb.dtype,
                *(t._version for t in (*self.parameters(), self.option_text_emb, self.goal_text_emb)))
         cached = getattr(self, "_tables_cache", None)
@@ -299,9 +298,11 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         option_emb = self.option_embeddings()
         # The options run before this one, teacher-forced from the alignment: the prior's first `position` slots.
         executed = self.task_option_ids[w.task]
+        slots = torch.arange(executed.shape[1], device=index.device)
+        status = torch.where(slots[None] < w.position[:, None], DONE, TO_DO)
         chain_known = torch.rand(b, device=index.device) >= chain_dropout
-        logits, log_duration = self._cognition(w.task, tokens, w.valid, w.steps, executed, w.position, chain_known,
-                                               option_emb)
+        logits, log_duration = self._cognition(w.task, tokens, w.valid, w.steps, status, executed, w.position,
+                                               chain_known, option_emb)
         return CognitionPass(w, tokens, option_emb, logits, log_duration)
 
     @torch.no_grad()
@@ -397,7 +398,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     def _new_state(self, task: Tensor) -> RolloutState:
         commanded = [[self.resolve_skill(int(t), x) for x in self.config.skill_order] for t in task.tolist()]
         return RolloutState.start(task, self.config.history_length, self.config.dim_model,
-                                  self._run_time_option_embeddings(), self.task_num_skills[task], commanded)
+                                  self._run_time_option_embeddings(), self.task_option_valid[task], commanded)
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -435,17 +436,14 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             idx = new.nonzero().squeeze(1)
             task = st.task[idx]
             logits, log_duration = self._cognition(
-                task, st.history[idx], valid[idx], steps[idx], st.executed[idx], st.chain[idx],
+                task, st.history[idx], valid[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
                 torch.ones_like(idx, dtype=torch.bool), option_emb,
             )
             chosen = st.pop_commanded(idx.tolist(), self.task_option_ids[task, logits.argmax(-1)])
             st.option[idx] = chosen
             st.first[idx] = self.low_level.condition(option_emb[chosen], self.goal_text_emb[task])
             st.duration[idx] = torch.expm1(log_duration).clamp(min=1.0)
-            st.record(idx, chosen)
-            status = slot_status(self.task_option_ids[task], self.task_option_valid[task], st.executed[idx],
-                                 st.chain[idx])
-            st.todo[idx] = ((status == TO_DO) & self.task_option_valid[task]).sum(1)
+            st.record(idx, chosen, self.task_option_ids[task], self.task_option_valid[task])
             st.need_new = torch.zeros_like(new)
 
         actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)

@@ -12,6 +12,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from lerobot_casil.policies.casil.cognition import DONE, TO_DO, mark_run
+
 
 @dataclass
 class SkillCommand:
@@ -31,7 +33,7 @@ class RolloutState:
     option: Tensor  # (B,) active option id
     chain: Tensor  # (B,) number of skills started so far (the option chain's length)
     executed: Tensor  # (B, L >= max(chain)) the option ids started so far, in order (the option chain)
-    todo: Tensor  # (B,) slots of the task's prior that the chain has not done yet
+    status: Tensor  # (B, K) TO_DO / DONE of each slot of the task's prior after the chain (padding: DONE)
     elapsed: Tensor  # (B,) steps spent in the active skill
     duration: Tensor  # (B,) the generator's predicted duration H of the active skill
     need_new: Tensor  # (B,) bool: call the generator before the next action
@@ -44,7 +46,7 @@ class RolloutState:
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
 
     @classmethod
-    def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, num_skills: Tensor,
+    def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, slot_valid: Tensor,
               commanded: list[list[int]]) -> "RolloutState":
         """The state at an episode's first step: no skill yet, so every env asks for one."""
         b, dev = task.shape[0], task.device
@@ -52,8 +54,8 @@ class RolloutState:
         return cls(
             option=zeros.clone(),
             chain=zeros.clone(),
-            executed=torch.zeros(b, int(num_skills.max()), dtype=torch.long, device=dev),
-            todo=num_skills.clone(),
+            executed=torch.zeros_like(slot_valid, dtype=torch.long),
+            status=torch.where(slot_valid, TO_DO, DONE),  # padding slots of shorter priors count as done
             elapsed=zeros.clone(),
             duration=torch.ones(b, device=dev),
             need_new=torch.ones(b, dtype=torch.bool, device=dev),
@@ -85,17 +87,20 @@ class RolloutState:
                 chosen[j] = self.commanded[i].pop(0)
         return chosen
 
-    def record(self, rows: Tensor, chosen: Tensor) -> None:
-        """Append the options `chosen` (started now) to the chains of `rows`."""
+    def record(self, rows: Tensor, chosen: Tensor, slot_options: Tensor, slot_valid: Tensor) -> None:
+        """Append the options `chosen` (started now) to the chains of `rows` and mark their slots of the prior
+        (`slot_options`, `slot_valid`: (len(rows), K) of the rows' tasks) done."""
         if int(self.chain.max()) >= self.executed.shape[1]:  # commanded detours can make a chain longer than K
             self.executed = torch.cat([self.executed, torch.zeros_like(self.executed)], dim=1)
         self.executed[rows, self.chain[rows]] = chosen
         self.chain[rows] += 1
+        ran = torch.ones_like(chosen, dtype=torch.bool)
+        self.status[rows] = mark_run(self.status[rows], slot_options, slot_valid, chosen, ran)
 
     def skill_ended(self, remaining: Tensor, threshold: float, max_duration_factor: float) -> Tensor:
         """(B,) bool: the active skill is over and another one follows (a slot of the prior still to do, or a
         commanded skill)."""
-        has_next = self.todo > 0
+        has_next = (self.status == TO_DO).any(1)
         if any(self.commanded):  # commanded skills may go beyond the prior's K
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
         done = (remaining < threshold) | (self.elapsed >= max_duration_factor * self.duration)
