@@ -65,6 +65,10 @@ METHODS = {
     "casil_disk_history": ("CasIL, windows loaded by LeRobot", "casil", {"history_from_memory": False}),
     "bc_disk_history": ("BC, windows loaded by LeRobot", "bc", {"history_from_memory": False}),
     "hbc_disk_history": ("H-BC, windows loaded by LeRobot", "hbc", {"history_from_memory": False}),
+    # The camera backbones through torch.compile for training (compile_image_encoders).
+    "casil_compiled": ("CasIL, compiled image encoder", "casil", {"compile_image_encoders": True}),
+    "bc_compiled": ("BC, compiled image encoder", "bc", {"compile_image_encoders": True}),
+    "hbc_compiled": ("H-BC, compiled image encoder", "hbc", {"compile_image_encoders": True}),
 }
 # Diffusion Policy's defaults take ~35 s per chunk (100 denoising steps of a 250 M-parameter U-Net) and ~12 s
 # per training step at batch 32 on 2 CPU cores, so its cell is capped: 4 chunk recomputations, 5 timed steps.
@@ -138,6 +142,7 @@ def measure_cell(method: str, root: Path, args) -> dict:
     torch.manual_seed(0)
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     cfg, batch_size = load_policy_config(method)
+    batch_size = args.batch_size or batch_size
     meta = LeRobotDatasetMetadata("local/speed", root=root)
     policy = make_policy(cfg, ds_meta=meta)
     pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
@@ -147,9 +152,10 @@ def measure_cell(method: str, root: Path, args) -> dict:
     train_set = LeRobotDataset("local/speed", root=root, delta_timestamps=resolve_delta_timestamps(cfg, meta))
     loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, num_workers=0,
                                          drop_last=True)
-    optimizer = cfg.get_optimizer_preset().build(policy.get_optim_params())
+    preset = cfg.get_optimizer_preset()
+    optimizer = preset.build(policy.get_optim_params())
     policy.train()
-    data_s, compute_s = [], []
+    data_s, forward_s, backward_s, optimizer_s = [], [], [], []
     it = iter(loader)
     for step in range(3 + args.train_steps):
         t0 = time.perf_counter()
@@ -163,16 +169,24 @@ def measure_cell(method: str, root: Path, args) -> dict:
             batch = with_history(policy._frames, batch)
         t1 = time.perf_counter()
         loss, _ = policy.forward(batch)
+        t2 = time.perf_counter()
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.get_optimizer_preset().grad_clip_norm)
+        t3 = time.perf_counter()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), preset.grad_clip_norm)  # as lerobot-train does
         optimizer.step()
         optimizer.zero_grad()
-        t2 = time.perf_counter()
+        t4 = time.perf_counter()
+        if step == 0:
+            first_step_s = t4 - t0  # includes torch.compile's compilation when the config asks for it
         if step >= 3:
             data_s.append(t1 - t0)
-            compute_s.append(t2 - t1)
+            forward_s.append(t2 - t1)
+            backward_s.append(t3 - t2)
+            optimizer_s.append(t4 - t3)
     train_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    compute_s = np.add(np.add(forward_s, backward_s), optimizer_s)
     step_s = float(np.mean(data_s) + np.mean(compute_s))
+    flops = update_flops(policy, batch)
 
     # --- checkpoint size
     with tempfile.TemporaryDirectory() as tmp:
@@ -187,11 +201,11 @@ def measure_cell(method: str, root: Path, args) -> dict:
         obs = {k: v[None] for k, v in item.items() if k.startswith("observation.")}
         frames.append((int(item["episode_index"]), obs, item["task"]))
     # A dataset with fewer frames than --latency-steps is replayed again from its first episode.
-    frames = [frames[i % len(frames)] for i in range(args.latency_steps)]
+    frames = [frames[i % len(frames)] for i in range(args.latency_steps)] if frames else []
     policy.eval()
     policy_ms, pipeline_ms, decision_ms, other_ms = [], [], [], []
     with torch.inference_mode():
-        for _, obs, task in frames[:WARMUP_STEPS]:  # warm-up pass, then replay from the first frame
+        for _, obs, task in frames[:WARMUP_STEPS]:  # warm-up pass, then replay from the first frame (none: skip)
             post(policy.select_action(pre({**obs, "task": [task]})))
         episode = None
         for ep, obs, task in frames:
@@ -217,6 +231,13 @@ def measure_cell(method: str, root: Path, args) -> dict:
         "batch_size": batch_size,
         "train_data_s_per_step": float(np.mean(data_s)),
         "train_compute_s_per_step": float(np.mean(compute_s)),
+        "train_forward_s_per_step": float(np.mean(forward_s)),
+        "train_backward_s_per_step": float(np.mean(backward_s)),
+        "train_optimizer_s_per_step": float(np.mean(optimizer_s)),
+        "train_first_step_s": first_step_s,
+        "train_gflop_per_step": flops / 1e9,
+        "train_gflop_per_s": flops / 1e9 / float(np.mean(np.add(forward_s, backward_s))),
+        "optimizer": preset.type,
         "train_samples_per_s": batch_size / step_s,
         "train_compute_samples_per_s": batch_size / float(np.mean(compute_s)),
         "peak_rss_mb": train_rss,
@@ -231,32 +252,86 @@ def measure_cell(method: str, root: Path, args) -> dict:
     }
 
 
-def run_cell_subprocess(method: str, setting: str, root: Path, args) -> dict:
-    """One cell in a fresh interpreter (own peak memory, no warm caches from other methods)."""
+def update_flops(policy, batch) -> float:
+    """Floating-point operations of one forward + backward pass on `batch` (PyTorch's FlopCounterMode: matmuls
+    and convolutions, the ops that carry almost all of them), counted eagerly (compiled modules too)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with torch._dynamo.config.patch(disable=True), FlopCounterMode(display=False) as counter:
+        loss, _ = policy.forward(batch)
+        loss.backward()
+    policy.zero_grad()
+    return float(counter.get_total_flops())
+
+
+def machine_peaks(threads: int) -> dict:
+    """The machine's float32 rates that bound a training step: a large square matmul (the BLAS peak, what the
+    transformers' linear layers can reach at best) and one mid-sized 3x3 convolution like the CNN's second
+    layer (oneDNN's convolution rate)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    x, conv = torch.randn(256, 32, 48, 48).contiguous(memory_format=torch.channels_last), torch.nn.Conv2d(32, 64, 3, 2, 1)
+
+    def rate(fn, flop: float, reps: int = 5) -> float:
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        return flop * reps / (time.perf_counter() - t0) / 1e9
+
+    with torch.no_grad():
+        return {"matmul_gflop_per_s": rate(lambda: a @ b, 2 * 2048**3),
+                "conv_gflop_per_s": rate(lambda: conv(x), 2 * 256 * 24 * 24 * 64 * 32 * 9)}
+
+
+def run_cell_subprocess(method: str, setting: str, root: Path, args, batch_size: int = 0,
+                        code: tuple[str, Path] | None = None) -> dict:
+    """One cell in a fresh interpreter (own peak memory, no warm caches from other methods). `code`: (git ref,
+    folder) of an exported earlier version of the package to measure instead of the working tree's."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "cell.json"
         caps = STEP_CAPS.get(method, {})
         train_steps = min(args.train_steps, caps.get("train_steps", args.train_steps))
         latency_steps = min(args.latency_steps, caps.get("latency_steps", args.latency_steps))
         cmd = [sys.executable, __file__, "--_cell", method, str(root), str(out), "--threads", str(args.threads),
-               "--train-steps", str(train_steps), "--latency-steps", str(latency_steps)]
+               "--train-steps", str(train_steps), "--latency-steps", str(latency_steps), "--batch-size", str(batch_size)]
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        if code is not None:  # the exported package comes first on the path, before the installed working tree
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code[1]), env.get("PYTHONPATH")]))
         proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
         if proc.returncode != 0:
             raise SystemExit(f"[speed_report] {method} on {setting} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
         cell = json.loads(out.read_text())
     cell["setting"] = setting
+    cell["code"] = code[0] if code else "working tree"
+    if code:
+        cell["label"] = f"{cell['label']} @ {code[0]}"
     return cell
+
+
+def export_code(ref: str, work: Path) -> Path:
+    """The package as it was at git `ref`, exported (git archive) into a folder under `work`."""
+    dest = work / "code" / ref
+    if not (dest / "lerobot_casil").is_dir():
+        dest.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "archive", ref, "lerobot_casil"], cwd=REPO, capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive.stdout, check=True)
+    return dest
 
 
 def fmt(stats: dict, key: str) -> str:
     return f"{stats[key]:.2f}" if stats else "-"
 
 
-def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | None = None) -> None:
+def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | None = None,
+                  peaks: dict | None = None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"machine": machine, "threads": args.threads, "train_steps": args.train_steps,
-            "latency_steps": args.latency_steps, "step_caps": STEP_CAPS, "command": " ".join(sys.argv), "alignment_cost": costs or []}
+            "latency_steps": args.latency_steps, "step_caps": STEP_CAPS, "command": " ".join(sys.argv),
+            "machine_peaks": peaks or {}, "alignment_cost": costs or []}
     (args.out / "speed.json").write_text(json.dumps({**meta, "cells": cells}, indent=2))
     lines = [
         "# Speed: select_action latency, training throughput, memory, checkpoint size",
@@ -273,17 +348,18 @@ def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | Non
     for setting in dict.fromkeys(c["setting"] for c in cells):
         rows = [c for c in cells if c["setting"] == setting]
         budget = SETTINGS[setting][2]
-        act_cl = next((c for c in rows if c["method"] == "act_closed_loop"), None)
-        lines += [
-            "",
-            f"## {setting} (control period {budget:.0f} ms)",
+        act_cl = next((c for c in rows if c["method"] == "act_closed_loop" and c["policy_ms"]), None)
+        lines += ["", f"## {setting} (control period {budget:.0f} ms)"]
+        latency_rows = [c for c in rows if c["policy_ms"]]
+        if latency_rows:
+            lines += [
             "",
             "| method | params | policy p50 ms | p99 | max | mean | pipeline p50 | decision steps (n, p50, max) "
             "| ACT closed-loop p50 / p50 | p50 / control period | train samples/s (data+compute) "
             "| compute-only samples/s | peak RSS MB | checkpoint MB |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        for c in rows:
+            ]
+        for c in latency_rows:
             p, d = c["policy_ms"], c["decision_step_ms"]
             speedup = f"{act_cl['policy_ms']['p50'] / p['p50']:.1f}x" if act_cl else "-"
             dec = f"{d['n']}, {d['p50']:.2f}, {d['max']:.2f}" if d else "0"
@@ -298,14 +374,37 @@ def write_outputs(cells: list[dict], args, machine: str, costs: list[dict] | Non
             f"Training steps, {setting}: where a step's time goes (data = LeRobot's loading + preprocessing + the "
             "in-memory history gather; compute = forward, backward, Adam)",
             "",
-            "| method | train samples/s | data ms/step | compute ms/step | data share | compute share | peak RSS MB |",
-            "|---|---|---|---|---|---|---|",
+            "| method | batch | train samples/s | data ms/step | compute ms/step | data share | compute share "
+            "| peak RSS MB |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for c in rows:
             data, compute = 1e3 * c["train_data_s_per_step"], 1e3 * c["train_compute_s_per_step"]
-            lines.append(f"| {c['label']} | {c['train_samples_per_s']:.1f} | {data:.1f} | {compute:.1f} "
-                         f"| {100 * data / (data + compute):.0f} % | {100 * compute / (data + compute):.0f} % "
-                         f"| {c['peak_rss_mb']:.0f} |")
+            lines.append(f"| {c['label']} | {c['batch_size']} | {c['train_samples_per_s']:.1f} | {data:.1f} "
+                         f"| {compute:.1f} | {100 * data / (data + compute):.0f} % "
+                         f"| {100 * compute / (data + compute):.0f} % | {c['peak_rss_mb']:.0f} |")
+        update_rows = [c for c in rows if "train_gflop_per_step" in c]
+        if update_rows:
+            matmul = (peaks or {}).get("matmul_gflop_per_s")
+            lines += [
+                "",
+                f"The update, {setting}: forward, backward and optimizer (gradient clipping + step) per step; GFLOP "
+                "counted by PyTorch's FlopCounterMode (matmuls and convolutions); the rate is GFLOP over forward + "
+                "backward time"
+                + (f"; the machine's float32 matmul rate is {matmul:.0f} GFLOP/s, its 3x3-convolution rate "
+                   f"{peaks['conv_gflop_per_s']:.0f} GFLOP/s" if matmul else ""),
+                "",
+                "| method | batch | optimizer | forward ms | backward ms | optimizer ms | GFLOP/step | GFLOP/s "
+                "| of matmul peak | first step s |",
+                "|---|---|---|---|---|---|---|---|---|---|",
+            ]
+            for c in update_rows:
+                share = f"{100 * c['train_gflop_per_s'] / matmul:.0f} %" if matmul else "-"
+                lines.append(
+                    f"| {c['label']} | {c['batch_size']} | {c['optimizer']} | {1e3 * c['train_forward_s_per_step']:.1f} "
+                    f"| {1e3 * c['train_backward_s_per_step']:.1f} | {1e3 * c['train_optimizer_s_per_step']:.1f} "
+                    f"| {c['train_gflop_per_step']:.2f} | {c['train_gflop_per_s']:.1f} | {share} "
+                    f"| {c['train_first_step_s']:.1f} |")
     if costs:
         lines += ["", "## Alignment cost (controller_em, 4 skills, 10 synthetic episodes per length)", "",
                   "| T | seconds per episode | us per frame x skill |", "|---|---|---|"]
@@ -320,7 +419,12 @@ def main(argv=None):
     p.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     p.add_argument("--demos", type=int, default=20, help="demos per dataset")
     p.add_argument("--train-steps", type=int, default=20, help="timed training steps (after 3 warm-up steps)")
-    p.add_argument("--latency-steps", type=int, default=1000, help="timed select_action steps (after a 20-step warm-up)")
+    p.add_argument("--latency-steps", type=int, default=1000,
+                   help="timed select_action steps (after a 20-step warm-up; 0: training only)")
+    p.add_argument("--batch-sizes", nargs="+", type=int, default=[0],
+                   help="training batch sizes, one cell each (0: the config's, 32)")
+    p.add_argument("--before", metavar="GIT_REF",
+                   help="also measure every cell with the package as it was at this commit, side by side")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--cost-lengths", nargs="*", type=int, default=[250, 500, 1000, 2000, 5000],
                    help="episode lengths of the alignment-cost table (none: skip it)")
@@ -329,18 +433,26 @@ def main(argv=None):
     p.add_argument("--reuse", nargs="*", default=[], choices=list(METHODS),
                    help="methods whose cells are taken from the existing <out>/speed.json instead of measured again "
                         "(e.g. diffusion, ~10 minutes here); they are marked 'reused' in the JSON")
+    p.add_argument("--batch-size", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--_cell", nargs=3, help=argparse.SUPPRESS)
+    p.add_argument("--_peaks", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args._cell:
         method, root, out = args._cell
         cell = measure_cell(method, Path(root), args)
         Path(out).write_text(json.dumps(cell))
         return
+    if args._peaks:
+        Path(args._peaks).write_text(json.dumps(machine_peaks(args.threads)))
+        return
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
     old_cells = {}
     if args.reuse:
         old = json.loads((args.out / "speed.json").read_text()) if (args.out / "speed.json").is_file() else {}
         old_cells = {(c["method"], c["setting"]): {**c, "reused": True} for c in old.get("cells", [])}
+    codes = [None] + ([(args.before, export_code(args.before, args.work))] if args.before else [])
+    peaks = measure_peaks(args)
+    log(f"machine: matmul {peaks['matmul_gflop_per_s']:.0f} GFLOP/s, conv {peaks['conv_gflop_per_s']:.0f} GFLOP/s")
     cells = []
     for setting in args.settings:
         root = dataset(setting, args.work, args.demos)
@@ -351,20 +463,33 @@ def main(argv=None):
                 cells.append(old_cells[(method, setting)])
                 log(f"{setting} {method}: reused from {args.out / 'speed.json'}")
                 continue
-            t0 = time.time()
-            cell = run_cell_subprocess(method, setting, root, args)
-            cells.append(cell)
-            pm = cell["policy_ms"]
-            log(f"{setting} {method}: select_action p50 {pm['p50']:.2f} ms p99 {pm['p99']:.2f} max {pm['max']:.2f}; "
-                f"train {cell['train_samples_per_s']:.1f} samples/s; peak {cell['peak_rss_mb']:.0f} MB "
-                f"({time.time() - t0:.0f} s)")
-            write_outputs(cells, args, machine)  # partial results survive an interrupted run
+            for batch_size in args.batch_sizes:
+                for code in codes:  # before and after one right after the other, so the VM's drift hits both
+                    t0 = time.time()
+                    cell = run_cell_subprocess(method, setting, root, args, batch_size, code)
+                    cells.append(cell)
+                    pm = cell["policy_ms"]
+                    latency = (f"select_action p50 {pm['p50']:.2f} ms p99 {pm['p99']:.2f} max {pm['max']:.2f}; "
+                               if pm else "")
+                    log(f"{setting} {cell['label']} batch {cell['batch_size']}: {latency}"
+                        f"train {cell['train_samples_per_s']:.1f} samples/s; peak {cell['peak_rss_mb']:.0f} MB "
+                        f"({time.time() - t0:.0f} s)")
+                    write_outputs(cells, args, machine, peaks=peaks)  # partial results survive an interrupted run
     costs = []
     if args.cost_lengths:
         from lerobot_casil.bench.alignment_cost import cost
 
         costs = cost(args.cost_lengths)
-    write_outputs(cells, args, machine, costs)
+    write_outputs(cells, args, machine, costs, peaks)
+
+
+def measure_peaks(args) -> dict:
+    """machine_peaks in a fresh interpreter, like the cells."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "peaks.json"
+        subprocess.run([sys.executable, __file__, "--_peaks", str(out), "--threads", str(args.threads)], cwd=REPO,
+                       check=True, capture_output=True)
+        return json.loads(out.read_text())
 
 
 if __name__ == "__main__":

@@ -3,8 +3,21 @@
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamConfig
+from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+
+
+@OptimizerConfig.register_subclass("adam_fused")
+@dataclass
+class FusedAdamConfig(AdamConfig):
+    """LeRobot's `adam` optimizer config with PyTorch's fused Adam kernel (`torch.optim.Adam(fused=True)`).
+
+    The same update rule; the fused kernel updates every parameter tensor in one call instead of about ten small
+    element-wise ops per tensor, which on a CPU costs more than the small policies' forward pass. Registered
+    under its own name so that a `train_config.json` that names it loads back (`lerobot-train --resume`).
+    """
+
+    fused: bool = True
 
 
 @dataclass
@@ -30,9 +43,14 @@ class CommonPolicyConfig(PreTrainedConfig):
         image_embed_dim: Width of each camera's image embedding.
         vision_backbone: "cnn" (a small 4-layer CNN trained from scratch) or a torchvision ResNet name
             ("resnet18", ...), initialised randomly (no weights are downloaded).
+        compile_image_encoders: Training only: run the camera backbones through `torch.compile` (TorchInductor;
+            needs a C++ compiler on CPU, falls back to eager with a warning). The first training step waits for
+            the compilation (seconds to a minute); later image steps are cheaper. No effect without cameras.
         dropout: Dropout in the transformers and encoders.
         action_loss: "mse" or "l1" regression of the (normalised) actions; H-BC uses a Gaussian likelihood.
         optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
+        optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
+            gives LeRobot's plain `adam` (for a device without the fused kernel).
         scheduler_warmup_steps / scheduler_decay_steps / scheduler_decay_lr: Linear warm-up then cosine decay.
     """
 
@@ -56,12 +74,14 @@ class CommonPolicyConfig(PreTrainedConfig):
     dim_feedforward: int = 512
     image_embed_dim: int = 128
     vision_backbone: str = "cnn"
+    compile_image_encoders: bool = False
     dropout: float = 0.1
     action_loss: str = "mse"
 
     optimizer_lr: float = 5e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    optimizer_fused: bool = True
     scheduler_warmup_steps: int = 10
     scheduler_decay_steps: int = 30_000
     scheduler_decay_lr: float = 5e-5
@@ -96,7 +116,7 @@ class CommonPolicyConfig(PreTrainedConfig):
             )
 
     def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(
+        return (FusedAdamConfig if self.optimizer_fused else AdamConfig)(
             lr=self.optimizer_lr,
             weight_decay=self.optimizer_weight_decay,
             grad_clip_norm=self.optimizer_grad_clip_norm,

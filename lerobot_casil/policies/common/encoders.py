@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from lerobot.utils.constants import OBS_ENV_STATE, OBS_PREFIX, OBS_STATE
 from torch import Tensor, nn
@@ -52,10 +54,17 @@ class ObservationEncoder(nn.Module):
     """Encodes one time step of observations (state, environment state, cameras) into a `dim_model` vector.
 
     Inputs have any leading shape (e.g. (B,) or (B, T)); the output is (*leading, dim_model).
+
+    With `config.compile_image_encoders`, training-mode forward passes run each camera's backbone through
+    `torch.compile` (built on the first training batch); evaluation and `select_action` stay eager, so a rollout
+    at batch 1 never waits for a compilation. A backbone that cannot be compiled (no C++ compiler for
+    TorchInductor, an unsupported op) logs a warning and runs eagerly.
     """
 
     def __init__(self, config):
         super().__init__()
+        self.compile_cameras = bool(getattr(config, "compile_image_encoders", False))
+        self._compiled_cameras: dict[str, object] = {}  # plain dict: the compiled wrappers hold no own weights
         self.state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in (config.input_features or {})]
         self.image_keys = sorted(config.image_features)
         # Per-step shapes this policy was trained on, to turn a mismatched env or dataset into a clear error.
@@ -92,6 +101,25 @@ class ObservationEncoder(nn.Module):
         parts = [batch[k].reshape(*leading, -1) for k in self.state_keys]
         for k in self.image_keys:
             img = batch[k]
-            flat = img.reshape(-1, *img.shape[-3:])
-            parts.append(self.cameras[k.replace(".", "_")](flat).reshape(*leading, -1))
+            # Channels-last is the layout oneDNN's CPU convolutions run fastest in (forward and backward); the
+            # result is the same up to float rounding.
+            flat = img.reshape(-1, *img.shape[-3:]).contiguous(memory_format=torch.channels_last)
+            parts.append(self._camera(k.replace(".", "_"), flat).reshape(*leading, -1))
         return self.mlp(torch.cat(parts, dim=-1))
+
+    def _camera(self, name: str, images: Tensor) -> Tensor:
+        backbone = self.cameras[name]
+        if not (self.compile_cameras and self.training):
+            return backbone(images)
+        first_call = name not in self._compiled_cameras
+        if first_call:
+            self._compiled_cameras[name] = torch.compile(backbone)
+        try:
+            return self._compiled_cameras[name](images)
+        except Exception as err:  # compilation happens inside the first call; a later failure is a real error
+            if not first_call:
+                raise
+            logging.warning("compile_image_encoders: torch.compile failed for camera %s (%s: %s); training with the "
+                            "eager backbone instead.", name, type(err).__name__, str(err).splitlines()[0][:200])
+            self.compile_cameras = False
+            return backbone(images)
