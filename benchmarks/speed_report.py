@@ -3,6 +3,8 @@ ACT and Diffusion Policy, measured side by side on the same machine, data and ob
 
     .venv/bin/python benchmarks/speed_report.py                       # all methods x both observation settings
     .venv/bin/python benchmarks/speed_report.py --methods casil act_closed_loop --settings kitchen_state
+    .venv/bin/python benchmarks/speed_report.py --methods casil bc hbc --latency-steps 0 --before dd6abce
+    .venv/bin/python benchmarks/speed_report.py --methods casil --settings kitchen_state --batch-sizes 32 128
 
 Observation settings: `kitchen_state` (state-only `casil_kitchen`: observation.state + environment_state) and
 `fetch_images` (`casil_fetch` with one 96x96 camera plus the state). Each gets a 20-demo dataset made by the
@@ -13,10 +15,16 @@ Each (method, setting) cell runs in its own Python process, so its peak memory (
    dataset's statistics and LeRobot's pre/post-processors;
 2. training throughput: `--train-steps` optimizer steps at the config's batch size (32) through LeRobot's
    dataset with the policy's delta timestamps (`num_workers=0`, as the benchmark uses), after 3 warm-up steps;
-   data time (loading + preprocessing, and the in-memory history gather of `history_from_memory`) and compute
-   time (forward, backward, Adam) are timed separately; `<method>_disk_history` is the same policy with
-   LeRobot loading the history windows (`history_from_memory=false`);
-3. `select_action` latency at batch 1, as in a control loop: the dataset's own episodes replayed in order
+   data time (loading + preprocessing, and the in-memory history gather of `history_from_memory`), forward,
+   backward and optimizer time (gradient clipping + step, as lerobot-train does) are timed separately, and the
+   floating-point operations of one forward + backward are counted (FlopCounterMode) to give the update's
+   GFLOP/s beside the machine's own float32 matmul and convolution rates (measured first, best of 5);
+   `<method>_disk_history` is the same policy with LeRobot loading the history windows
+   (`history_from_memory=false`); `<method>_compiled` / `_eager` force `compile_image_encoders` on / off (each
+   cell gets a fresh TorchInductor cache, so a compiled cell's first step is a first compilation);
+   `--batch-sizes` repeats every cell at other batch sizes; `--before GIT_REF` measures every cell a second time,
+   right after, with the package as it was at that commit (`git archive`, first on PYTHONPATH);
+3. `select_action` latency at batch 1 (skipped with `--latency-steps 0`), as in a control loop: the dataset's own episodes replayed in order
    (the same observations for every method; `reset()` at every episode start; from the start again if the
    dataset is shorter), `--latency-steps` steps after
    a 20-step warm-up, timing `select_action` alone (`policy_ms`) and the whole pre-process + select_action +
@@ -65,10 +73,14 @@ METHODS = {
     "casil_disk_history": ("CasIL, windows loaded by LeRobot", "casil", {"history_from_memory": False}),
     "bc_disk_history": ("BC, windows loaded by LeRobot", "bc", {"history_from_memory": False}),
     "hbc_disk_history": ("H-BC, windows loaded by LeRobot", "hbc", {"history_from_memory": False}),
-    # The camera backbones through torch.compile for training (compile_image_encoders).
+    # The camera backbones for training through torch.compile (compile_image_encoders, which the configs turn on)
+    # or eager, whatever the config says.
     "casil_compiled": ("CasIL, compiled image encoder", "casil", {"compile_image_encoders": True}),
     "bc_compiled": ("BC, compiled image encoder", "bc", {"compile_image_encoders": True}),
     "hbc_compiled": ("H-BC, compiled image encoder", "hbc", {"compile_image_encoders": True}),
+    "casil_eager": ("CasIL, eager image encoder", "casil", {"compile_image_encoders": False}),
+    "bc_eager": ("BC, eager image encoder", "bc", {"compile_image_encoders": False}),
+    "hbc_eager": ("H-BC, eager image encoder", "hbc", {"compile_image_encoders": False}),
 }
 # Diffusion Policy's defaults take ~35 s per chunk (100 denoising steps of a 250 M-parameter U-Net) and ~12 s
 # per training step at batch 32 on 2 CPU cores, so its cell is capped: 4 chunk recomputations, 5 timed steps.
@@ -275,12 +287,16 @@ def machine_peaks(threads: int) -> dict:
     a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
     x, conv = torch.randn(256, 32, 48, 48).contiguous(memory_format=torch.channels_last), torch.nn.Conv2d(32, 64, 3, 2, 1)
 
-    def rate(fn, flop: float, reps: int = 5) -> float:
+    def rate(fn, flop: float, reps: int = 5, rounds: int = 5) -> float:
+        """The best of `rounds`: this shared VM's rate drops for seconds at a time."""
         fn()
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        return flop * reps / (time.perf_counter() - t0) / 1e9
+        best = 0.0
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            best = max(best, flop * reps / (time.perf_counter() - t0) / 1e9)
+        return best
 
     with torch.no_grad():
         return {"matmul_gflop_per_s": rate(lambda: a @ b, 2 * 2048**3),
@@ -299,6 +315,9 @@ def run_cell_subprocess(method: str, setting: str, root: Path, args, batch_size:
         cmd = [sys.executable, __file__, "--_cell", method, str(root), str(out), "--threads", str(args.threads),
                "--train-steps", str(train_steps), "--latency-steps", str(latency_steps), "--batch-size", str(batch_size)]
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        # A fresh TorchInductor cache per cell: a compiled cell's first step is a first compilation, as on a new
+        # machine, not a cache hit from an earlier run.
+        env["TORCHINDUCTOR_CACHE_DIR"] = str(Path(tmp) / "inductor")
         if code is not None:  # the exported package comes first on the path, before the installed working tree
             env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code[1]), env.get("PYTHONPATH")]))
         proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
