@@ -7,13 +7,12 @@ not win everywhere), and the monotonic DP (`monotonic.py`) picks the ordered seg
 summed similarity. The paper takes, per text, the frame of highest similarity; the DP is the same score under
 the constraint that skills come in the prior order and each gets at least one frame.
 
-Images come from the dataset: `image` features are decoded from the parquet files, `video` features through
-`LeRobotDataset` (slower: every frame is decoded once).
+Images come from the dataset, every frame decoded once (`lerobot_casil.camera_frames`): `image` features from
+the parquet files, `video` features episode by episode through LeRobot's own video decoder.
 """
 
 from __future__ import annotations
 
-import io
 import logging
 from pathlib import Path
 
@@ -40,32 +39,15 @@ def pick_camera(features: dict, camera: str | None) -> str:
     return cams[0]
 
 
-def load_episode_images(root: str | Path, features: dict, camera: str, repo_id: str = "local/alignment") -> dict:
-    """{episode_index: (T, H, W, 3) uint8 frames of `camera`, sorted by frame_index}."""
-    root = Path(root)
-    if features[camera]["dtype"] == "image":
-        import pyarrow.dataset as pads
-        from PIL import Image
+def load_episode_images(root: str | Path, camera: str, repo_id: str = "local/alignment") -> dict:
+    """{episode_index: (T, H, W, 3) uint8 frames of `camera`, sorted by frame_index}, each decoded once (image
+    or video feature)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-        table = pads.dataset(root / "data", format="parquet").to_table(columns=["episode_index", "frame_index", camera])
-        ep_idx = table["episode_index"].to_numpy()
-        frame_idx = table["frame_index"].to_numpy()
-        cells = table[camera].to_pylist()
-        out = {}
-        for ep in np.unique(ep_idx):
-            sel = np.flatnonzero(ep_idx == ep)
-            sel = sel[np.argsort(frame_idx[sel])]
-            out[int(ep)] = np.stack([np.asarray(Image.open(io.BytesIO(cells[i]["bytes"])).convert("RGB")) for i in sel])
-        return out
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot_casil.camera_frames import episode_frames
 
-    ds = LeRobotDataset(repo_id, root=root)
-    frames: dict[int, list] = {}
-    for i in range(len(ds)):
-        item = ds[i]
-        img = (item[camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-        frames.setdefault(int(item["episode_index"]), []).append((int(item["frame_index"]), img))
-    return {ep: np.stack([img for _, img in sorted(v, key=lambda p: p[0])]) for ep, v in frames.items()}
+    meta = LeRobotDatasetMetadata(repo_id, root=Path(root))
+    return {ep: frames.permute(0, 2, 3, 1).numpy() for ep, _, frames in episode_frames(meta, camera)}
 
 
 class VisionLanguageScorer:
@@ -142,6 +124,6 @@ class ClipAligner:
 
     def align(self, task, skills):
         if self._images is None:
-            self._images = load_episode_images(self.root, self.features, self.camera)
+            self._images = load_episode_images(self.root, self.camera)
             self._scorer = VisionLanguageScorer(self.alignment_model)
         return clip_align([self._images[ep] for ep in task.episode_ids], skills, self._scorer)

@@ -1,6 +1,7 @@
 """Recording scripted-expert demonstrations into a local LeRobotDataset (v3) with cognition priors.
 
-    casil-collect --env fetch --num-episodes 20 --root data/casil_fetch [--images] [--seed 0]
+    casil-collect --env fetch --num-episodes 20 --root data/casil_fetch [--images [--videos]] [--seed 0]
+    casil-collect --env kitchen --num-episodes 20 --root data/kitchen_cam --images --videos --robot-state-only
     casil-collect --env kitchen --num-episodes 60 --root data/kitchen_orders --orders 0123 1023 --episode-length 360
 
 Writes, inside --root:
@@ -99,9 +100,10 @@ def _kitchen_spec(images: bool, image_size: int, expert_noise: float, seed: int)
 ENVS = {"fetch": _fetch_spec, "kitchen": _kitchen_spec, "maze": _maze_spec}
 
 
-def dataset_features(env, images: bool, robot_state_only: bool = False) -> dict:
+def dataset_features(env, images: bool, robot_state_only: bool = False, videos: bool = False) -> dict:
     """The dataset's features for `env`; `robot_state_only` leaves out `observation.environment_state` (object
-    and landmark state), as in most real LeRobot datasets, which record only the robot's joints and cameras."""
+    and landmark state), as in most real LeRobot datasets, which record only the robot's joints and cameras;
+    `videos` stores the camera as a `video` feature (MP4 files), as `lerobot-record` does."""
     space = env.observation_space
     feats = {"observation.state": {"dtype": "float32", "shape": space["agent_pos"].shape, "names": None}}
     if not robot_state_only:
@@ -113,7 +115,7 @@ def dataset_features(env, images: bool, robot_state_only: bool = False) -> dict:
     feats["action"] = {"dtype": "float32", "shape": env.action_space.shape, "names": None}
     if images:
         feats["observation.image"] = {
-            "dtype": "image",
+            "dtype": "video" if videos else "image",
             "shape": space["pixels"].shape,
             "names": ["height", "width", "channel"],
         }
@@ -155,6 +157,7 @@ def collect(
     orders: list[list[int]] | None = None,
     episode_length: int | None = None,
     robot_state_only: bool = False,
+    videos: bool = False,
 ) -> dict:
     """Collect `num_episodes` successful expert episodes into a new dataset at `root`. Returns a summary dict.
 
@@ -162,7 +165,8 @@ def collect(
     them in ``orders[i % len(orders)]``, under that order's task string and with its own prior file, so the
     dataset has one task per order. `episode_length`: the env's step limit (default: the env's own); orders
     other than the prior's take longer (the expert homes the arm between subtasks). `robot_state_only`: record
-    no `observation.environment_state` (see `dataset_features`)."""
+    no `observation.environment_state` (see `dataset_features`). `videos` (with `images`): the camera as an MP4
+    video feature, encoded by LeRobot when each episode is saved."""
 
     if env_name not in ENVS:
         raise ValueError(f"Unknown env {env_name!r}; choose one of {sorted(ENVS)}.")
@@ -170,6 +174,8 @@ def collect(
         raise ValueError(f"--num-episodes must be at least 1, got {num_episodes}.")
     root = Path(root)
     check_new_root(root)
+    if videos and not images:
+        raise ValueError("videos=True stores the camera as video; it needs images=True.")
     if episode_length is not None and episode_length < 1:
         raise ValueError(f"--episode-length must be at least 1, got {episode_length}.")
     spec = ENVS[env_name](images, image_size, expert_noise, seed)
@@ -180,7 +186,7 @@ def collect(
     else:
         variants = [(spec.task, spec.priors, spec.make_expert())]
     env = spec.make_env(**({} if episode_length is None else {"max_episode_steps": episode_length}))
-    features = dataset_features(env, images, robot_state_only)
+    features = dataset_features(env, images, robot_state_only, videos)
     attempts, lengths = 0, []
 
     def episodes():
@@ -247,8 +253,9 @@ def write_demo_dataset(
         shutil.rmtree(tmp)
     root.parent.mkdir(parents=True, exist_ok=True)
     try:
+        use_videos = any(f["dtype"] == "video" for f in features.values())
         ds = LeRobotDataset.create(
-            repo_id=repo_id, fps=fps, features=features, root=tmp, robot_type=robot_type, use_videos=False
+            repo_id=repo_id, fps=fps, features=features, root=tmp, robot_type=robot_type, use_videos=use_videos
         )
         phases: dict[str, list[int]] = {}
         for task, frames, ep_phases in episodes:

@@ -16,6 +16,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repo-id", default=None, help="dataset repo_id (default local/casil_<env>)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--images", action="store_true", help="also record a camera image (observation.image)")
+    p.add_argument("--videos", action="store_true",
+                   help="with --images: store the camera as an MP4 video feature (LeRobot's use_videos, what "
+                        "lerobot-record writes) instead of PNG frames in the parquet files")
     p.add_argument("--image-size", type=int, default=96)
     p.add_argument("--expert-noise", type=float, default=0.05, help="std of the expert's action noise")
     p.add_argument("--orders", nargs="+", default=None, metavar="ORDER",
@@ -28,6 +31,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="record only the robot's own state (observation.state) and actions, no "
                         "observation.environment_state (object/landmark state), like most real LeRobot datasets")
     args = p.parse_args(argv)
+    if args.videos and not args.images:
+        p.error("--videos stores the camera as video; add --images to record one")
     orders = None
     if args.orders:
         bad = [o for o in args.orders if not o.isdigit()]
@@ -42,6 +47,7 @@ def main(argv: list[str] | None = None) -> None:
             args.repo_id or f"local/casil_{args.env}",
             seed=args.seed,
             images=args.images,
+            videos=args.videos,
             image_size=args.image_size,
             expert_noise=args.expert_noise,
             orders=orders,

@@ -46,8 +46,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.termination_threshold is not None:
         policy.config.termination_threshold = args.termination_threshold
     image_keys = list(policy.config.image_features)
+    sees_objects = policy.config.env_state_feature is not None  # else: a camera + robot-state-only policy
     env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
-        obs_type="pixels_agent_pos" if image_keys else "state",
+        obs_type=("pixels_agent_pos" if sees_objects else "pixels_robot_state") if image_keys else "state",
         image_size=policy.config.image_features[image_keys[0]].shape[-1] if image_keys else args.video_size,
         **({} if args.episode_length is None else {"episode_length": args.episode_length}),
     )

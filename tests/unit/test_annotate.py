@@ -6,6 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 from support.tiny_clip import TEXTS, build_tiny_clip, colour_frames
 
 from lerobot_casil.alignment import AlignmentError, align_dataset
@@ -37,18 +38,16 @@ def tiny_clip(tmp_path_factory):
     return build_tiny_clip(tmp_path_factory.mktemp("tiny_clip"))
 
 
-@pytest.fixture(scope="module")
-def colour_dataset(tmp_path_factory):
-    """Two image episodes whose frames are solid colours, one colour per skill, with known boundaries."""
+def _write_colour_dataset(root, videos: bool):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root = tmp_path_factory.mktemp("colour") / "ds"
     features = {
-        "observation.image": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channel"]},
+        "observation.image": {"dtype": "video" if videos else "image", "shape": (32, 32, 3),
+                              "names": ["height", "width", "channel"]},
         "observation.state": {"dtype": "float32", "shape": (2,), "names": None},
         "action": {"dtype": "float32", "shape": (2,), "names": None},
     }
-    ds = LeRobotDataset.create("local/colour", fps=10, features=features, root=root, use_videos=False)
+    ds = LeRobotDataset.create("local/colour", fps=10, features=features, root=root, use_videos=videos)
     lengths = [[6, 9, 5, 8], [10, 4, 7, 6]]
     rng = np.random.default_rng(0)
     for ep, seg in enumerate(lengths):
@@ -67,6 +66,18 @@ def colour_dataset(tmp_path_factory):
     return root, [list(np.cumsum([0, *seg[:-1]])) for seg in lengths]
 
 
+@pytest.fixture(scope="module")
+def colour_dataset(tmp_path_factory):
+    """Two image episodes whose frames are solid colours, one colour per skill, with known boundaries."""
+    return _write_colour_dataset(tmp_path_factory.mktemp("colour") / "ds", videos=False)
+
+
+@pytest.fixture(scope="module")
+def colour_video_dataset(tmp_path_factory):
+    """The same episodes with the camera stored as an MP4 video feature (as lerobot-record writes it)."""
+    return _write_colour_dataset(tmp_path_factory.mktemp("colour_video") / "ds", videos=True)
+
+
 def _clip_align(root, texts, model, **kwargs):
     meta, tasks = _meta(root)
     return align_dataset(root, meta.features, tasks, {COLOUR_TASK: texts}, aligner="clip",
@@ -81,6 +92,29 @@ def test_clip_aligner_finds_the_coloured_skills(tiny_clip, colour_dataset):
     # The texts decide: listing them in another order moves the boundaries.
     other = _clip_align(root, [TEXTS[1], TEXTS[0], TEXTS[2], TEXTS[3]], tiny_clip)
     assert other.starts != result.starts
+
+
+def test_clip_aligner_reads_a_video_camera(tiny_clip, colour_video_dataset, colour_dataset):
+    """A video feature is decoded once per episode through LeRobot's video decoder: the frames are exactly what
+    LeRobotDataset[i] returns, close to the recorded ones (the codec is lossy), and the clip aligner finds the
+    same skills as on the PNG frames."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_casil.camera_frames import episode_frames
+
+    root, true_starts = colour_video_dataset
+    meta, _ = _meta(root)
+    assert meta.features["observation.image"]["dtype"] == "video" and list(root.rglob("*.mp4"))
+    dataset = LeRobotDataset("local/test", root=root)
+    png, _ = _meta(colour_dataset[0])
+    recorded = {ep: frames for ep, _, frames in episode_frames(png, "observation.image")}
+    for ep, index, frames in episode_frames(meta, "observation.image"):
+        assert frames.dtype == torch.uint8 and frames.shape == (len(index), 3, 32, 32)
+        for row, i in enumerate(index):
+            assert torch.equal(frames[row], (dataset[int(i)]["observation.image"] * 255).round().to(torch.uint8))
+        assert (frames.float() - recorded[ep].float()).abs().mean() < 20
+    result = _clip_align(root, TEXTS, tiny_clip)
+    assert [result.starts[ep] for ep in sorted(result.starts)] == true_starts
 
 
 def test_clip_aligner_errors(tiny_clip, colour_dataset, fetch_dataset, tmp_path):

@@ -16,6 +16,7 @@ import torch
 from support.policies import make_any, make_casil
 
 from lerobot_casil.alignment import AlignmentError
+from lerobot_casil.camera_frames import CameraFramesError
 from lerobot_casil.policies.common.loading import CheckpointError
 from lerobot_casil.priors import PriorFileError, load_task_priors, slugify
 
@@ -440,6 +441,23 @@ def extra_priors_path_without_task_headers(ctx):
     return lambda: CasILPolicy.from_pretrained(path, config=config)
 
 
+def collect_videos_without_images(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    return lambda: collect("fetch", 1, ctx.tmp / "v", "local/x", videos=True, progress=False)
+
+
+def video_file_missing(ctx):
+    from lerobot_casil.bench.collect import collect
+
+    root = ctx.tmp / "video"
+    collect("fetch", 2, root, "local/casil_fetch", images=True, videos=True, image_size=32, robot_state_only=True,
+            progress=False)
+    for video in root.rglob("*.mp4"):
+        video.unlink()
+    return lambda: make_casil(root)
+
+
 CASES = {
     # name: (case, error, message regex)
     "prior_file_missing": (prior_file_missing, PriorFileError, "not found"),
@@ -510,6 +528,9 @@ CASES = {
     "add_task_with_another_prior": (add_task_with_another_prior, PriorFileError, "already known to this policy"),
     "extra_priors_path_without_task_headers": (extra_priors_path_without_task_headers, PriorFileError,
                                                "new.txt has no '# task: <task string>' header"),
+    "collect_videos_without_images": (collect_videos_without_images, ValueError, "needs images=True"),
+    "video_file_missing": (video_file_missing, CameraFramesError,
+                           r"camera 'observation.image' of episode 0 from .*\.mp4.*missing or damaged"),
 }
 
 

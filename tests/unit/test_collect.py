@@ -92,7 +92,7 @@ def test_failed_collection_leaves_nothing(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos"])
+@pytest.mark.parametrize("obs_type", ["state", "pixels_agent_pos", "pixels_robot_state"])
 @pytest.mark.parametrize("env_type", ["casil_fetch", "casil_kitchen", "casil_maze"])
 def test_env_passes_gymnasium_checker_and_renders(env_type, obs_type):
     from gymnasium.utils.env_checker import check_env
@@ -107,6 +107,7 @@ def test_env_passes_gymnasium_checker_and_renders(env_type, obs_type):
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.flags["C_CONTIGUOUS"]
     obs, info = env.reset(seed=0)
     assert set(obs) == set(config.features) - {"action"} and info["is_success"] is False
+    assert ("environment_state" in obs) == (obs_type != "pixels_robot_state")  # no object state for a robot's data
     assert env.task  # the goal text LeRobot reads
     env.close()
 

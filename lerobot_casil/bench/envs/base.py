@@ -6,7 +6,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-OBS_TYPES = ("state", "pixels_agent_pos")
+OBS_TYPES = ("state", "pixels_agent_pos", "pixels_robot_state")
+PIXEL_OBS_TYPES = ("pixels_agent_pos", "pixels_robot_state")
 
 
 class BenchmarkEnv(gym.Env):
@@ -37,18 +38,19 @@ class BenchmarkEnv(gym.Env):
         self._steps = 0
 
     def _init_spaces(self, state_dim: int, env_dim: int, action_dim: int) -> None:
-        obs_spaces = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
-            "environment_state": spaces.Box(-np.inf, np.inf, (env_dim,), np.float32),
-        }
-        if self.obs_type == "pixels_agent_pos":
+        obs_spaces = {"agent_pos": spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)}
+        if self.obs_type != "pixels_robot_state":
+            obs_spaces["environment_state"] = spaces.Box(-np.inf, np.inf, (env_dim,), np.float32)
+        if self.obs_type in PIXEL_OBS_TYPES:
             obs_spaces["pixels"] = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, (action_dim,), np.float32)
 
     def _observation(self, agent_pos: np.ndarray, environment_state: np.ndarray) -> dict:
-        out = {"agent_pos": agent_pos.astype(np.float32), "environment_state": environment_state.astype(np.float32)}
-        if self.obs_type == "pixels_agent_pos":
+        out = {"agent_pos": agent_pos.astype(np.float32)}
+        if self.obs_type != "pixels_robot_state":
+            out["environment_state"] = environment_state.astype(np.float32)
+        if self.obs_type in PIXEL_OBS_TYPES:
             out["pixels"] = self.render()
         return out
 

@@ -12,7 +12,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-from lerobot_casil.bench.envs.base import OBS_TYPES
+from lerobot_casil.bench.envs.base import OBS_TYPES, PIXEL_OBS_TYPES
 
 
 def _vector_env(make_one, n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:
@@ -42,7 +42,8 @@ class _CasILEnvConfig(EnvConfig):
     """What the benchmark envs share: observation modes, perturbations, LeRobot feature names, vector envs.
 
     Args:
-        obs_type: "state" (agent_pos + environment_state) or "pixels_agent_pos" (adds a camera image).
+        obs_type: "state" (agent_pos + environment_state), "pixels_agent_pos" (adds a camera image) or
+            "pixels_robot_state" (the camera and agent_pos only: no object state, like a real robot's data).
         image_size: square camera image size in pixels (image mode only).
         episode_length: step limit of one episode.
         action_noise: std of Gaussian noise added to every action (evaluation perturbation).
@@ -71,7 +72,9 @@ class _CasILEnvConfig(EnvConfig):
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         if self.action_noise < 0 or not 0 <= self.push_prob <= 1:
             raise ValueError("action_noise must be >= 0 and push_prob in [0, 1].")
-        if self.obs_type == "pixels_agent_pos":
+        if self.obs_type == "pixels_robot_state":
+            self.features.pop("environment_state", None)
+        if self.obs_type in PIXEL_OBS_TYPES:
             self.features["pixels"] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3)
             )

@@ -120,6 +120,6 @@ class ObservationEncoder(nn.Module):
             if not first_call:
                 raise
             logging.warning("compile_image_encoders: torch.compile failed for camera %s (%s: %s); training with the "
-                            "eager backbone instead.", name, type(err).__name__, str(err).splitlines()[0][:200])
+                            "eager backbone instead.", name, type(err).__name__, (str(err).splitlines() or [""])[0][:200])
             self.compile_cameras = False
             return backbone(images)

@@ -10,7 +10,7 @@ Decoding and stacking W frames per sample through `datasets` is what made loadin
 training step; a gather from a tensor costs microseconds.
 
 Memory: frames x (state + environment state + action dims) x 4 bytes, plus frames x C x H x W bytes per camera
-(images are kept as uint8 and decoded once). When that exceeds `history_memory_limit_gb`, building the policy
+(images are kept as uint8 and decoded once, episode by episode: `lerobot_casil.camera_frames`). When that exceeds `history_memory_limit_gb`, building the policy
 raises and says to train with `--policy.history_from_memory=false` (LeRobot then loads the windows itself).
 The windows are the dataset's stored frames: LeRobot's training-time image augmentation
 (`--dataset.image_transforms.enable=true`) reaches only the current frame, so use `history_from_memory=false`
@@ -105,21 +105,23 @@ class FrameMemory:
 
     @staticmethod
     def _read_images(dataset_meta, shapes: dict[str, tuple], n: int) -> dict[str, Tensor]:
-        """Each camera's frames decoded once, through LeRobot's own dataset code, kept as uint8."""
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        """Each camera's frames decoded once, episode by episode (image or video features), kept as uint8."""
+        from lerobot_casil.camera_frames import episode_frames
 
-        dataset = LeRobotDataset(dataset_meta.repo_id, root=dataset_meta.root)
-        keys = list(shapes)
         out = {k: torch.empty((n, *shape), dtype=torch.uint8) for k, shape in shapes.items()}
         t0, last = time.perf_counter(), time.perf_counter()
-        for i in range(n):
-            item = dataset[i]
-            for k in keys:
-                out[k][int(item["index"])] = (item[k] * 255).round().to(torch.uint8)
-            if time.perf_counter() - last > 10:
-                logger.info(f"decoding camera frames for the history windows: {i + 1}/{n} "
-                            f"({time.perf_counter() - t0:.0f} s)")
-                last = time.perf_counter()
+        for key in shapes:
+            done = 0
+            for _, index, frames in episode_frames(dataset_meta, key):
+                if tuple(frames.shape[1:]) != shapes[key]:
+                    raise ValueError(f"Camera {key!r} of the dataset at {dataset_meta.root} decodes to frames of "
+                                     f"shape {tuple(frames.shape[1:])}, but its features say {shapes[key]}.")
+                out[key][torch.from_numpy(index)] = frames
+                done += len(index)
+                if time.perf_counter() - last > 10:
+                    logger.info(f"decoding {key} for the history windows: {done}/{n} frames "
+                                f"({time.perf_counter() - t0:.0f} s)")
+                    last = time.perf_counter()
         return out
 
     def with_history(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
