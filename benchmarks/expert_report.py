@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_casil.bench.collect import ENVS, collect, rollout_expert
+from lerobot_casil.bench.runs import EVAL_PERTURBATION
 
 EVAL_SEED = 1000  # lerobot-eval's default start seed
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-PERTURBED = {"action_noise": 0.1, "push_prob": 0.02}
+PERTURBED = EVAL_PERTURBATION
 
 
 def expert_success(env_name: str, seeds: int, perturb: dict) -> dict:

@@ -12,6 +12,12 @@ episodes (seeds 1000, 1001, ... of `lerobot-eval`, disjoint from the demo seeds)
 the mean number of subtasks completed (their reward is 1 per newly completed subtask, so `lerobot-eval`'s
 `avg_sum_reward` is that count).
 
+Observations (`--observations`): `state` (robot state + the objects' state, the default) or `camera`: what
+`lerobot-record` writes, one camera stored as an MP4 video feature (`--image-size` pixels square) and only the
+robot's own state, evaluated with `--env.obs_type=pixels_robot_state`. `--perturb` evaluates under action noise
+and random pushes (`EVAL_PERTURBATION`); fetch needs it to tell methods apart. Each cell also records the
+training samples/s and data share (from lerobot-train's log), wall times and the training run's peak RSS.
+
 Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
 seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
 and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
@@ -34,7 +40,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from lerobot_casil.bench.runs import BIN, LOCAL_TRAIN_ARGS, collected_dataset, evaluate, logger, quiet_library_output, run_cli
+from lerobot_casil.bench.runs import (BIN, EVAL_PERTURBATION, LOCAL_TRAIN_ARGS, collected_dataset, eval_env_args, evaluate,
+                                      logger, quiet_library_output, run_cli, training_rates)
 
 METHODS = {
     # name: (label, lerobot-train arguments)
@@ -69,17 +76,22 @@ PRESETS = {
 log = logger("benchmark")
 
 
-def dataset(env: str, demos: int, work: Path) -> Path:
-    return collected_dataset(env, demos, work, log)
+def camera_size(args) -> int | None:
+    return args.image_size if args.observations == "camera" else None
 
 
-def oracle_dataset(env: str, demos: int, work: Path) -> Path:
+def dataset(env: str, demos: int, args) -> Path:
+    return collected_dataset(env, demos, args.work, log, camera_size(args))
+
+
+def oracle_dataset(env: str, demos: int, args) -> Path:
     """A copy of the (env, demos) dataset with the expert's true phases as subtask annotations."""
     from lerobot_casil.cli.annotate import annotate
 
-    root = work / "data" / f"{env}_{demos}_oracle"
+    work = args.work
+    base = dataset(env, demos, args)
+    root = base.with_name(base.name + "_oracle")
     if not (root / "meta" / "info.json").is_file():
-        base = dataset(env, demos, work)
         shutil.rmtree(root, ignore_errors=True)
         tmp = root.with_name(root.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
@@ -89,13 +101,21 @@ def oracle_dataset(env: str, demos: int, work: Path) -> Path:
     return root
 
 
-def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
-    # Everything that changes the result is in the name, so a rerun with other settings never reuses a cell.
+def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
+    """Everything that changes the result is in the name, so a rerun with other settings never reuses a cell
+    (the defaults, state observations unperturbed, add nothing, so older cells stay valid)."""
     name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
+    if args.observations == "camera":
+        name += f"__camera{args.image_size}"
+    return name + ("__perturbed" if args.perturb else "")
+
+
+def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
+    name = cell_name(method, env, demos, seed, args)
     cell_path = args.work / "cells" / f"{name}.json"
     if cell_path.is_file():
         return json.loads(cell_path.read_text())
-    data = oracle_dataset(env, demos, args.work) if method == "casil_oracle" else dataset(env, demos, args.work)
+    data = oracle_dataset(env, demos, args) if method == "casil_oracle" else dataset(env, demos, args)
     run_dir = args.work / "runs" / name
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -103,24 +123,28 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     logs.mkdir(parents=True, exist_ok=True)
     log(f"{name}: training {args.steps} steps")
     t0 = time.perf_counter()
-    run_cli(
+    train_stats = {}
+    train_log = run_cli(
         [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
          f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
          f"--save_freq={args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS],
         logs / f"{name}.train.log",
         "benchmark",
+        stats=train_stats,
     )
     train_s = time.perf_counter() - t0
     log(f"{name}: evaluating {args.eval_episodes} episodes")
     t0 = time.perf_counter()
     overall = evaluate(run_dir / "checkpoints/last/pretrained_model", env, args.eval_episodes, args.eval_seed,
-                       args.work / "evals" / name, "benchmark")
+                       args.work / "evals" / name, "benchmark", eval_env_args(camera_size(args), args.perturb))
     result = {
         "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
         "success": overall["pc_success"] / 100.0,
         # kitchen and maze: reward 1 per newly completed subtask; fetch's reward is the env's own (no subtasks)
         "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None,
         "eval_episodes": overall["n_episodes"], "train_s": train_s, "eval_s": time.perf_counter() - t0,
+        "observations": args.observations, "image_size": camera_size(args), "perturbed": args.perturb,
+        "train_peak_rss_mb": train_stats["peak_rss_mb"], **training_rates(train_log),
     }
     if not args.keep_checkpoints:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
@@ -145,7 +169,11 @@ def summarize(cells: list[dict], args) -> dict:
                     "success_mean": float(s.mean()), "success_std": float(s.std()),
                     "subtasks_mean": None if np.isnan(sub).any() else float(sub.mean()),
                     "subtasks_std": None if np.isnan(sub).any() else float(sub.std()),
-                    "train_min_mean": float(np.mean([c["train_s"] for c in group]) / 60)})
+                    "train_min_mean": float(np.mean([c["train_s"] for c in group]) / 60),
+                    "eval_min_mean": float(np.mean([c["eval_s"] for c in group]) / 60),
+                    # cells cached before these were recorded have none
+                    **{key: float(np.mean(v)) for key in ("samples_per_s", "data_share", "train_peak_rss_mb")
+                       if len(v := [c[key] for c in group if key in c]) == len(group)}})
     return out
 
 
@@ -158,15 +186,20 @@ def write_outputs(rows: list[dict], args) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
     meta = {"steps": args.steps, "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
-            "seeds": args.seeds, "machine": machine, "preset": args.preset}
+            "seeds": args.seeds, "machine": machine, "preset": args.preset, "observations": args.observations,
+            "image_size": camera_size(args), "perturbation": EVAL_PERTURBATION if args.perturb else None}
     (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows}, indent=2))
     envs = [e for e in ENVS if any(r["env"] == e for r in rows)]
     demos = sorted({r["demos"] for r in rows})
     cols = [(e, d) for e in envs for d in demos]
     get = {(r["method"], r["env"], r["demos"]): r for r in rows}
+    observed = ("state observations (robot + objects)" if args.observations == "state" else
+                f"one {args.image_size}x{args.image_size} camera (MP4 video feature) + the robot's own state")
+    perturbed = (f"evaluated with action noise {EVAL_PERTURBATION['action_noise']} and push probability "
+                 f"{EVAL_PERTURBATION['push_prob']}" if args.perturb else "evaluated unperturbed")
     lines = [
         f"Success rate (%) over {args.eval_episodes} evaluation episodes (lerobot-eval seeds from {args.eval_seed}), "
-        f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method; state-only observations; "
+        f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method; {observed}; {perturbed}; "
         f"{machine}. Kitchen and maze cells also give the mean subtasks completed (of 4). "
         f"Made by `benchmarks/benchmark.py {' '.join(args.argv)}`.",
         "",
@@ -188,6 +221,16 @@ def write_outputs(rows: list[dict], args) -> None:
         lines.append(f"| {METHODS[m][0]} | " + " | ".join(cells) + " |")
     for m in NOT_RUN:
         lines.append(f"| {m} | " + " | ".join("not run" for _ in cols) + " |")
+    lines += ["", "Cost per cell (mean over seeds): training samples/s and data share of a step (lerobot-train's "
+              "log, its first line left out), wall minutes of training and of evaluation, the training run's "
+              "peak RSS.", "", "| method | env | demos | samples/s | data share | train min | eval min | peak RSS (MB) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cost = [f"{r['samples_per_s']:.0f}" if "samples_per_s" in r else "-",
+                f"{100 * r['data_share']:.0f} %" if "data_share" in r else "-",
+                f"{r['train_min_mean']:.1f}", f"{r['eval_min_mean']:.1f}",
+                f"{r['train_peak_rss_mb']:.0f}" if "train_peak_rss_mb" in r else "-"]
+        lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | " + " | ".join(cost) + " |")
     (args.out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -226,6 +269,10 @@ def main(argv=None):
     p.add_argument("--work", type=Path, default=Path("outputs/benchmark"))
     p.add_argument("--out", type=Path, default=Path("results/benchmark"))
     p.add_argument("--keep-checkpoints", action="store_true")
+    p.add_argument("--observations", choices=["state", "camera"], default="state",
+                   help="state: robot + object state; camera: one video camera + the robot's own state")
+    p.add_argument("--image-size", type=int, default=64, help="camera pixels (square), with --observations camera")
+    p.add_argument("--perturb", action="store_true", help="evaluate with action noise and random pushes")
     args = p.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what made the tables, written beside them
     quiet_library_output(log)

@@ -16,12 +16,17 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 # What every local training run here passes: CPU, nothing uploaded, no dataloader workers (they cost a 30 s
 # start on 2 cores), no evaluation inside training, no wandb.
 LOCAL_TRAIN_ARGS = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0", "--env_eval_freq=0",
                     "--wandb.enable=false"]  # fmt: skip
+# The evaluation perturbation the reports use where unperturbed success saturates (fetch): Gaussian action noise
+# of this std on every step and a random push with this probability per step (see `_CasILEnvConfig`).
+EVAL_PERTURBATION = {"action_noise": 0.1, "push_prob": 0.02}
 
 
 def logger(tag: str):
@@ -75,11 +80,13 @@ PROGRESS_BAR = re.compile(r"(Training|Stepping through eval batches):\s*\d+%\|[^
 TRAIN_LOSS = re.compile(r"\bstep:\S+ .*\bloss:([0-9.]+)")  # lerobot-train's log line every log_freq steps
 
 
-def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 30.0) -> str:
+def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 30.0, stats: dict | None = None) -> str:
     """Run a CLI with its (long) output in `log_path`; return that output, or stop with its tail on failure.
 
     While it runs, one console line every `progress_every_s` seconds (and at the end) relays its progress bar:
-    steps or evaluation batches done, elapsed time, ETA and, for training, the last logged loss."""
+    steps or evaluation batches done, elapsed time, ETA and, for training, the last logged loss. `stats`, when
+    given, gets the subprocess's peak resident memory (``peak_rss_mb``, from the kernel's accounting of that
+    one child)."""
     log = logger(tag)
     what = {"Training": "training step", "Stepping through eval batches": "eval batch"}
     last_print, last_done, loss = time.monotonic(), None, None
@@ -104,32 +111,62 @@ def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 
                 if not logged:
                     f.write(line)
                 last_print, last_done = now, done
-        returncode = proc.wait()
+        # wait4 rather than wait: it also returns the rusage of this child alone (its own peak RSS).
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = returncode = os.waitstatus_to_exitcode(status)
+    if stats is not None:
+        stats["peak_rss_mb"] = usage.ru_maxrss / 1024  # Linux reports kilobytes
     if returncode != 0:
         fail(tag, returncode, cmd, log_path)
     return log_path.read_text(errors="replace")
 
 
-def collected_dataset(env: str, demos: int, work: Path, log) -> Path:
-    """`work/data/<env>_<demos>`: `demos` state-only expert demos (collection seed 0), collected once."""
+def collected_dataset(env: str, demos: int, work: Path, log, camera_size: int | None = None) -> Path:
+    """`demos` expert demos (collection seed 0), collected once: `work/data/<env>_<demos>`, state only, or with
+    `camera_size`, `work/data/<env>_<demos>_camera<size>`: what `lerobot-record` writes, the camera as an MP4
+    video feature and only the robot's own state (no `observation.environment_state`)."""
     from lerobot_casil.bench.collect import collect
 
-    root = work / "data" / f"{env}_{demos}"
+    name = f"{env}_{demos}" if camera_size is None else f"{env}_{demos}_camera{camera_size}"
+    root = work / "data" / name
     if not (root / "meta" / "info.json").is_file():
         shutil.rmtree(root, ignore_errors=True)
         log(f"collecting {demos} {env} demos into {root}")
-        collect(env, demos, root, f"local/casil_{env}_{demos}", seed=0, progress=False)
+        camera = {} if camera_size is None else dict(images=True, image_size=camera_size, videos=True,
+                                                     robot_state_only=True)  # fmt: skip
+        collect(env, demos, root, f"local/casil_{name}", seed=0, progress=False, **camera)
     return root
 
 
-def evaluate(ckpt: Path, env: str, episodes: int, seed: int, out: Path, tag: str) -> dict:
-    """`lerobot-eval` of a checkpoint (batches of up to 10 envs); its `overall` metrics."""
+def eval_env_args(camera_size: int | None = None, perturbed: bool = False) -> list[str]:
+    """`lerobot-eval --env.*` options matching a `collected_dataset` and, optionally, `EVAL_PERTURBATION`."""
+    args = [] if camera_size is None else ["--env.obs_type=pixels_robot_state", f"--env.image_size={camera_size}"]
+    return args + ([f"--env.{k}={v}" for k, v in EVAL_PERTURBATION.items()] if perturbed else [])
+
+
+def evaluate(ckpt: Path, env: str, episodes: int, seed: int, out: Path, tag: str, env_args: list[str] = ()) -> dict:
+    """`lerobot-eval` of a checkpoint (batches of up to 10 envs); its `overall` metrics. `env_args`: extra
+    ``--env.*`` options (see `eval_env_args`)."""
     shutil.rmtree(out, ignore_errors=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    run_cli([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env}",
+    run_cli([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env}", *env_args,
              f"--eval.n_episodes={episodes}", f"--eval.batch_size={min(10, episodes)}", "--policy.device=cpu",
              f"--output_dir={out}", f"--seed={seed}"], out.with_name(out.name + ".log"), tag)  # fmt: skip
     return json.loads((out / "eval_info.json").read_text())["overall"]
+
+
+# lerobot-train's log line every log_freq steps: "... updt_s:0.050 data_s:0.137 smp/s:171" (window averages).
+TRAIN_RATES = re.compile(r"\bupdt_s:([0-9.]+) data_s:([0-9.]+) smp/s:([0-9.]+)")
+
+
+def training_rates(train_log: str) -> dict:
+    """Median samples/s and data share of a step over lerobot-train's log lines, the first one (which holds
+    start-up and any compilation) left out; empty when the run logged fewer than two lines."""
+    rows = [tuple(map(float, m.groups())) for m in TRAIN_RATES.finditer(train_log)][1:]
+    if not rows:
+        return {}
+    update, data, samples = (np.median(col) for col in zip(*rows, strict=True))
+    return {"samples_per_s": float(samples), "data_share": float(data / (update + data))}
 
 
 def add_run_arguments(p, name: str, steps: int, eval_episodes: int) -> None:

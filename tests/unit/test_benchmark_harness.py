@@ -1,0 +1,35 @@
+"""The benchmark harness's small pieces: evaluation options, cell names and lerobot-train's rate lines."""
+
+from types import SimpleNamespace
+
+from lerobot_casil.bench.benchmark import cell_name
+from lerobot_casil.bench.runs import EVAL_PERTURBATION, eval_env_args, training_rates
+
+
+def test_eval_env_args_match_the_recorded_observations():
+    assert eval_env_args() == []
+    assert eval_env_args(64) == ["--env.obs_type=pixels_robot_state", "--env.image_size=64"]
+    perturbed = eval_env_args(None, perturbed=True)
+    assert perturbed == [f"--env.{k}={v}" for k, v in EVAL_PERTURBATION.items()] and len(perturbed) == 2
+
+
+def test_cell_names_keep_old_cells_and_separate_new_settings():
+    base = dict(steps=1500, eval_episodes=50, observations="state", image_size=64, perturb=False)
+    assert cell_name("bc", "fetch", 50, 1000, SimpleNamespace(**base)) == "bc__fetch__50demos__seed1000__1500steps__50eval"
+    names = {cell_name("bc", "fetch", 50, 1000, SimpleNamespace(**{**base, **change}))
+             for change in ({}, {"perturb": True}, {"observations": "camera"}, {"observations": "camera", "image_size": 96},
+                            {"observations": "camera", "perturb": True})}
+    assert len(names) == 5
+
+
+def test_training_rates_skip_the_first_window_and_take_medians():
+    lines = [
+        "INFO step:100 smpl:3K loss:0.5 updt_s:0.900 data_s:0.100 smp/s:32",  # start-up and compilation
+        "INFO step:200 smpl:6K loss:0.4 updt_s:0.060 data_s:0.020 smp/s:400",
+        "INFO step:300 smpl:9K loss:0.3 updt_s:0.050 data_s:0.010 smp/s:533",
+        "INFO step:400 smpl:12K loss:0.3 updt_s:0.070 data_s:0.030 smp/s:320",
+    ]
+    rates = training_rates("\n".join(lines))
+    assert rates["samples_per_s"] == 400
+    assert abs(rates["data_share"] - 0.02 / 0.08) < 1e-9
+    assert training_rates(lines[0]) == {}
