@@ -1,6 +1,7 @@
 """The paper's baselines (BC, H-BC) in-process: learning, save/reload, H-BC's EM likelihood, naming."""
 
 import itertools
+import json
 import math
 from dataclasses import dataclass
 
@@ -29,7 +30,7 @@ def test_hbc_likelihood_equals_the_sum_over_all_option_sequences(fetch_dataset):
     loss, _ = policy.forward(batch)
 
     with torch.no_grad():
-        tokens = policy._encode(batch, (b, w), torch.zeros(b, dtype=torch.long))
+        tokens = policy._encode(batch, (b, w), policy.goal(batch, b, "cpu"))
         log_trans = policy._transition_logp(tokens)  # (B, W, K+1, K)
         log_act, _ = policy._action_logp(tokens, batch["action"])  # (B, W, K)
     total = 0.0
@@ -106,3 +107,70 @@ def test_invalid_hbc_settings_are_refused():
         HBCConfig(num_options=-1)
     with pytest.raises(ValueError, match="min_log_std"):
         HBCConfig(min_log_std=1.0, max_log_std=0.0)
+
+
+def _one_step(task: str) -> dict:
+    torch.manual_seed(1)
+    return {"observation.state": torch.randn(2, 10), "observation.environment_state": torch.randn(2, 18),
+            "task": [task, task]}
+
+
+@pytest.mark.parametrize("kind", ["bc", "hbc"])
+def test_baselines_read_the_goal_text_so_a_new_task_is_a_new_input(fetch_dataset, kind):
+    """task_conditioning="text": the task string's embedding is the input; a task never trained on runs (it is
+    embedded when it shows up) and is a different input from the training task."""
+    policy, _ = make_any(kind, fetch_dataset, text_encoder="hashing", dropout=0.0)
+    policy.eval()
+    known = policy.config.tasks[0]
+    assert torch.equal(policy.goal.text_vectors([known]), policy.goal.task_text_emb[:1])
+    with torch.no_grad():  # a fresh H-BC's options barely depend on their input; sharpen its transitions
+        for p in policy.parameters():
+            p.mul_(3.0)
+    a_known = policy.predict_action_chunk(_one_step(known))
+    unseen = "Carry the block to the far corner, then let go."
+    a_new = policy.predict_action_chunk(_one_step(unseen))
+    assert not torch.allclose(a_known, a_new, atol=1e-4)
+    assert torch.equal(policy.predict_action_chunk(_one_step(known)), a_known)  # nothing was changed by it
+    assert unseen in policy.goal._unseen and unseen not in policy.state_dict().__repr__()
+
+
+def test_learned_task_table_knows_only_its_training_tasks(fetch_dataset):
+    policy, _ = make_any("bc", fetch_dataset, task_conditioning="embedding")
+    policy.eval()
+    single = policy.predict_action_chunk(_one_step("Some other name for the same task."))  # one task: runs it
+    assert torch.equal(single, policy.predict_action_chunk(_one_step(policy.config.tasks[0])))
+    policy.goal._task_ids.tasks = [policy.config.tasks[0], "Another task."]
+    with pytest.raises(ValueError, match="knows the tasks"):
+        policy.predict_action_chunk(_one_step("Unknown."))
+
+
+@pytest.mark.parametrize("kind", ["bc", "hbc"])
+def test_a_checkpoint_from_before_the_goal_text_input_loads_with_its_task_table(fetch_dataset, tmp_path, kind):
+    """Checkpoints written before `task_conditioning` existed (no such field, the table saved as `task_emb`)
+    load as the learned table and give the same actions."""
+    from lerobot.policies.factory import get_policy_class
+    from safetensors.torch import load_file, save_file
+
+    policy, _ = make_any(kind, fetch_dataset, task_conditioning="embedding", dropout=0.0)
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    for key in ("task_conditioning", "text_encoder", "text_feature_dim"):
+        del config[key]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    weights = load_file(tmp_path / "model.safetensors")
+    weights["task_emb.weight"] = weights.pop("goal.table.weight")
+    save_file(weights, tmp_path / "model.safetensors")
+
+    loaded = get_policy_class(kind).from_pretrained(tmp_path)
+    loaded.eval()
+    assert loaded.config.task_conditioning == "embedding"
+    batch = _one_step(policy.config.tasks[0])
+    assert torch.equal(loaded.predict_action_chunk(batch), policy.predict_action_chunk(batch))
+
+
+def test_invalid_task_conditioning_is_refused():
+    from lerobot_casil.policies.bc.configuration_bc import BCConfig
+
+    with pytest.raises(ValueError, match="task_conditioning"):
+        BCConfig(task_conditioning="one-hot")

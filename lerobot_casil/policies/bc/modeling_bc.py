@@ -1,8 +1,9 @@
 """BC: flat behavioural cloning, the paper's first baseline.
 
 A causal transformer over the last `history_length` observations of the episode (each encoded by the same
-`ObservationEncoder` CasIL uses), with a learned task embedding as its first token, regresses the action at
-every step of the window. No skills, no option, no cognition priors.
+`ObservationEncoder` CasIL uses), with the task's goal token as its first token (`GoalConditioning`: the task
+string's text embedding, the same goal text CasIL reads), regresses the action at every step of the window.
+No skills, no option, no cognition priors.
 """
 
 import torch
@@ -12,6 +13,7 @@ from torch import Tensor, nn
 
 from lerobot_casil.policies.bc.configuration_bc import BCConfig
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import (
@@ -20,12 +22,13 @@ from lerobot_casil.policies.common.sequence import (
     push_history,
     window_validity,
 )
-from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 
 
 class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = BCConfig
     name = "bc"
+    legacy_field_values = LEGACY_FIELD_VALUES
 
     def __init__(self, config: BCConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
@@ -36,23 +39,23 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             config.tasks = dataset_tasks(dataset_meta) if dataset_meta is not None else [SINGLE_TASK]
         d, w = config.dim_model, config.history_length
         self.obs_encoder = ObservationEncoder(config)
-        self.task_emb = nn.Embedding(len(config.tasks), d)
+        self.goal = GoalConditioning(config, d, "BC")
         # Positions are window slots (0 = oldest, W-1 = now), the same in training and at run time.
         self.body = CausalStepTransformer(
             d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout, window=w, max_steps=w
         )
         self.action_head = nn.Linear(d, config.action_feature.shape[0])
         self.register_buffer("slot_steps", torch.arange(w), persistent=False)
-        self._task_ids = TaskResolver(config.tasks, "BC")
         self._frames = training_frame_memory(config, dataset_meta)
+        self._register_load_state_dict_pre_hook(rename_legacy_task_table)
         self.reset()
 
     def get_optim_params(self) -> dict:
         return self.parameters()
 
-    def _actions(self, task: Tensor, tokens: Tensor, valid: Tensor) -> Tensor:
+    def _actions(self, goal: Tensor, tokens: Tensor, valid: Tensor) -> Tensor:
         steps = self.slot_steps.expand(tokens.shape[0], -1)
-        return self.action_head(self.body(self.task_emb(task), tokens, valid, steps))
+        return self.action_head(self.body(goal, tokens, valid, steps))
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         w = self.config.history_length
@@ -62,7 +65,7 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         target = target.reshape(b, w, -1)
         valid = window_validity(batch, b, w, target.device)
         tokens = self.obs_encoder(observation_inputs(batch), (b, w))
-        actions = self._actions(self._task_ids(batch, b, target.device), tokens, valid)
+        actions = self._actions(self.goal(batch, b, target.device), tokens, valid)
         loss = masked_action_loss(actions, target, valid, self.config.action_loss)
         return loss, {"action_loss": loss.item()}
 
@@ -70,7 +73,7 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         """Forget the observation history (call at every episode start)."""
         self._history: Tensor | None = None
         self._history_len: Tensor | None = None
-        self._task: Tensor | None = None
+        self._goal: Tensor | None = None  # (B, d) goal token of each env's task, read at the episode start
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -86,14 +89,14 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             w, d = self.config.history_length, self.config.dim_model
             history = torch.zeros(b, w, d, device=device)
             history_len = torch.zeros(b, dtype=torch.long, device=device)
-            task = self._task_ids(batch, b, device)
+            goal = self.goal(batch, b, device)
         else:
-            history, history_len, task = self._history, self._history_len, self._task
+            history, history_len, goal = self._history, self._history_len, self._goal
         token = self.obs_encoder(obs, (b,))
         history, history_len, valid = push_history(history, history_len, token)  # new tensors, inputs unchanged
         if commit:
-            self._history, self._history_len, self._task = history, history_len, task
-        return self._actions(task, history, valid)[:, -1:]
+            self._history, self._history_len, self._goal = history, history_len, goal
+        return self._actions(goal, history, valid)[:, -1:]
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -6,6 +6,8 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_casil.text import MINILM_ID
+
 
 @OptimizerConfig.register_subclass("adam_fused")
 @dataclass
@@ -142,3 +144,32 @@ class CommonPolicyConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+
+@dataclass
+class TaskConditionedConfig(CommonPolicyConfig):
+    """`CommonPolicyConfig` plus the baselines' task input (`lerobot_casil.policies.common.goal`).
+
+    Args:
+        tasks: The training dataset's task strings, filled when training starts and saved with the checkpoint.
+            Leave empty for lerobot-train; a policy built from its config alone (no dataset) gets these tasks
+            (or its type's default, documented there).
+        task_conditioning: "text" (default): the policy reads the task string's embedding by `text_encoder`,
+            the same goal-text input CasIL gets, so a task never seen in training is a new input, not an
+            error. "embedding": one learned vector per training task (only those tasks can run).
+        text_encoder: Text model for the task strings ("text" mode): a Hub id or local folder of a
+            `transformers` text model, or "hashing" (built-in, no weights, no semantics). The training tasks'
+            embeddings are stored in the checkpoint; a new task is embedded when it first shows up.
+        text_feature_dim: Width of the stored text embeddings; filled when training starts.
+    """
+
+    tasks: list[str] = field(default_factory=list)
+    task_conditioning: str = "text"
+    text_encoder: str = MINILM_ID
+    text_feature_dim: int = 0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.task_conditioning not in ("text", "embedding"):
+            raise ValueError(f"{type(self).__name__}: task_conditioning must be 'text' or 'embedding', "
+                             f"got {self.task_conditioning!r}")

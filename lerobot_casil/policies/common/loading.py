@@ -49,7 +49,13 @@ def _check_known_fields(folder: Path, saved: dict, config_class) -> None:
 
 class CheckpointLoadingMixin:
     """For `PreTrainedPolicy` subclasses: clear errors for a checkpoint of another type, damaged weights and
-    weights trained on other features."""
+    weights trained on other features.
+
+    `legacy_field_values`: config fields added after checkpoints without them were written, each with the value
+    that reproduces those checkpoints (a new policy gets the dataclass default instead); a config.json that
+    lacks one loads with that value."""
+
+    legacy_field_values: dict = {}
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *args, config=None, **kwargs):
@@ -68,7 +74,27 @@ class CheckpointLoadingMixin:
                 )
             _check_known_fields(folder, saved, cls.config_class)
             cls._check_saved_config(folder, saved)
+        config = cls._with_legacy_fields(folder, config)
         return super().from_pretrained(pretrained_name_or_path, *args, config=config, **kwargs)
+
+    @classmethod
+    def _with_legacy_fields(cls, folder: Path, config):
+        """`config` (parsed from the checkpoint's config.json when None) with `legacy_field_values` set for the
+        fields config.json lacks; `config` unchanged when it lacks none or is unreadable."""
+        try:
+            saved = json.loads((folder / "config.json").read_text())
+        except (OSError, ValueError):
+            return config  # a local folder without config.json (Hub ids are LeRobot's), or one the checks report
+        missing = {k: v for k, v in cls.legacy_field_values.items() if k not in saved}
+        if not missing or saved.get("type") != cls.name:
+            return config
+        if config is None:
+            from lerobot.configs.policies import PreTrainedConfig
+
+            config = PreTrainedConfig.from_pretrained(folder)
+        for key, value in missing.items():
+            setattr(config, key, value)
+        return config
 
     @classmethod
     def _check_saved_config(cls, folder: Path, saved: dict) -> None:

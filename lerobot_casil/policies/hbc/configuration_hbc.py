@@ -1,14 +1,14 @@
 """Configuration of the hierarchical behavioural-cloning baseline, H-BC (`--policy.type=hbc`)."""
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from lerobot_casil.policies.common.config import CommonPolicyConfig
+from lerobot_casil.policies.common.config import TaskConditionedConfig
 from lerobot_casil.policies.common.registry import register_policy_type
 
 
 @register_policy_type("hbc")
 @dataclass
-class HBCConfig(CommonPolicyConfig):
+class HBCConfig(TaskConditionedConfig):
     """Configuration for H-BC: option-based hierarchical BC trained by EM (Zhang et al., 2021), the paper's
     hierarchical baseline.
 
@@ -26,22 +26,22 @@ class HBCConfig(CommonPolicyConfig):
             alone (no dataset): the skills of `priors_path`'s files (each with a `# task:` header), else 1.
         priors_path: Cognition-prior file or folder used only to count the skills, as for CasIL. None:
             `<dataset root>/cognition_priors/`.
-        tasks: The training dataset's task strings, filled when training starts and saved. Leave empty for
-            lerobot-train; without a dataset: these tasks, else those of `priors_path`, else "Do the task.".
+        tasks: see `TaskConditionedConfig` (the task string is an input of both levels, as for BC); without a
+            dataset and none given: the tasks of `priors_path`, else "Do the task.".
         n_layers / dim_model: Hidden layers and width of each MLP (the option-transition policy and the
             low-level policies); 3 x 384 by default, which gives about CasIL's parameter count.
         min_log_std / max_log_std: Range of the learned per-option, per-dimension log standard deviations of
             the low-level Gaussians (in normalised action units).
 
-        The other fields (image_embed_dim, vision_backbone, dropout, optimizer_* and scheduler_*)
-        are documented in `lerobot_casil.policies.common.config.CommonPolicyConfig`; n_heads,
+        The other fields (task_conditioning, text_encoder, image_embed_dim, vision_backbone, dropout,
+        optimizer_* and scheduler_*) are documented in `lerobot_casil.policies.common.config`'s
+        `TaskConditionedConfig` and `CommonPolicyConfig`; n_heads,
         dim_feedforward and action_loss are unused (H-BC's loss is the negative log marginal likelihood).
     """
 
     history_length: int = 16
     num_options: int = 0
     priors_path: str | None = None
-    tasks: list[str] = field(default_factory=list)
     n_layers: int = 3
     dim_model: int = 384
     min_log_std: float = -5.0

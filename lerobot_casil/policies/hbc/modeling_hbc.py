@@ -28,10 +28,11 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
+from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import window_validity
-from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
 from lerobot_casil.priors import (
     DATASET_PRIORS_DIRNAME,
@@ -67,6 +68,7 @@ class OptionConditionedMLP(nn.Module):
 class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = HBCConfig
     name = "hbc"
+    legacy_field_values = LEGACY_FIELD_VALUES
 
     def __init__(self, config: HBCConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
@@ -76,12 +78,11 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             self._read_dataset(dataset_meta)
         k, d, a = config.num_options, config.dim_model, config.action_feature.shape[0]
         self.obs_encoder = ObservationEncoder(config)
-        self.task_emb = nn.Embedding(len(config.tasks), d)
+        self.goal = GoalConditioning(config, d, "H-BC")  # added to every observation token, so both levels see it
         # p(c_t | s_t, c_{t-1}) for each of the K+1 previous options (K is "start"), and the K low-level means.
         self.transition = OptionConditionedMLP(d, k + 1, d, k, config.n_layers, config.dropout)
         self.low_level = OptionConditionedMLP(d, k, d, a, config.n_layers, config.dropout)
         self.log_std = nn.Parameter(torch.zeros(k, a))
-        self._task_ids = TaskResolver(config.tasks, "H-BC")
 
         # Training only: where each episode starts in the dataset, to tell windows that begin at frame 0.
         self.register_buffer("_episode_from_index", None, persistent=False)
@@ -93,6 +94,7 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
                 starts[int(ep)] = int(start)
             self.register_buffer("_episode_from_index", starts, persistent=False)
         self._frames = training_frame_memory(config, dataset_meta)
+        self._register_load_state_dict_pre_hook(rename_legacy_task_table)
         self.reset()
 
     def _read_dataset(self, dataset_meta) -> None:
@@ -114,9 +116,10 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         return self.parameters()
 
     # ------------------------------------------------------------------ the two levels
-    def _encode(self, batch: dict[str, Tensor], leading: tuple[int, ...], task: Tensor) -> Tensor:
+    def _encode(self, batch: dict[str, Tensor], leading: tuple[int, ...], goal: Tensor) -> Tensor:
+        """Observation tokens (*leading, d) plus the (B, d) goal token, broadcast over the window."""
         tokens = self.obs_encoder(observation_inputs(batch), leading)
-        return tokens + self.task_emb(task).view(task.shape[0], *([1] * (len(leading) - 1)), -1)
+        return tokens + goal.view(goal.shape[0], *([1] * (len(leading) - 1)), -1)
 
     def _transition_logp(self, tokens: Tensor) -> Tensor:
         """(..., d) -> (..., K+1 previous options, K next options) log-probabilities."""
@@ -151,7 +154,7 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         b, device = target.shape[0], target.device
         target = target.reshape(b, w, -1)
         valid = window_validity(batch, b, w, device)
-        tokens = self._encode(batch, (b, w), self._task_ids(batch, b, device))
+        tokens = self._encode(batch, (b, w), self.goal(batch, b, device))
         log_trans = self._transition_logp(tokens)  # (B, W, K+1, K)
         log_act, means = self._action_logp(tokens, target)  # (B, W, K), (B, W, K, A)
 
@@ -192,7 +195,7 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     def reset(self):
         """Forget the previous option (call at every episode start)."""
         self._prev_option: Tensor | None = None
-        self._task: Tensor | None = None
+        self._goal: Tensor | None = None  # (B, d) goal token of each env's task, read at the episode start
 
     @torch.inference_mode()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -205,14 +208,14 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         b, device = first.shape[0], first.device
         if self._prev_option is None or self._prev_option.shape[0] != b:
             prev = torch.full((b,), self.config.num_options, dtype=torch.long, device=device)
-            task = self._task_ids(batch, b, device)
+            goal = self.goal(batch, b, device)
         else:
-            prev, task = self._prev_option, self._task
-        tokens = self._encode(batch, (b,), task)  # (B, d)
+            prev, goal = self._prev_option, self._goal
+        tokens = self._encode(batch, (b,), goal)  # (B, d)
         log_trans = self._transition_logp(tokens)  # (B, K+1, K)
         option = log_trans[torch.arange(b, device=device), prev].argmax(-1)
         if commit:
-            self._prev_option, self._task = option, task
+            self._prev_option, self._goal = option, goal
         means = self._action_means(tokens)  # (B, K, A)
         return means[torch.arange(b, device=device), option][:, None]
 
