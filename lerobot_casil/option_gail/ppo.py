@@ -1,0 +1,121 @@
+"""Hierarchical PPO on the discriminator's reward: the option level and the action level, one critic V(s, c).
+
+    V(s, c)                          critic: one value per option (an MLP on the flat observation)
+    option level   value  V_hi(s, c_prev) = sum_c p(c | s, c_prev) V(s, c);  ratio of p(c_t | s_t, c_prev)
+    action level   value  V(s, c_t);                                         ratio of pi(a_t | s_t, c_t)
+
+Each level gets its own generalised advantage estimate (GAE) of the same reward against its own value, and
+the clipped PPO objective; the option level also gets an entropy bonus, so options keep being explored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from lerobot_casil.option_gail.hierarchy import action_distribution, option_distribution, step_tokens
+from lerobot_casil.option_gail.rollouts import RolloutBatch
+
+
+class OptionCritic(nn.Module):
+    """V(s, c) for every option c: (N, obs_dim) -> (N, K)."""
+
+    def __init__(self, obs_dim: int, num_options: int, hidden: int = 256):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(obs_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                                 nn.Linear(hidden, num_options))  # fmt: skip
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.net(obs)
+
+
+def gae(rewards: Tensor, values: Tensor, valid: Tensor, gamma: float, lam: float) -> tuple[Tensor, Tensor]:
+    """Advantages and returns (T, N) of per-env episodes that end at their last valid step (value 0 after it:
+    a time limit is treated as an end, as the reference implementation does)."""
+    adv = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[0])
+    next_value = torch.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        mask = valid[t].to(rewards.dtype)
+        delta = rewards[t] + gamma * next_value - values[t]
+        running = (delta + gamma * lam * running) * mask
+        adv[t] = running
+        next_value = values[t] * mask
+    return adv, (adv + values) * valid
+
+
+@dataclass
+class PPOSettings:
+    """Hierarchical PPO settings (the Option-GAIL paper's, scaled to a CPU: see the trainer's config)."""
+
+    epochs: int = 10
+    minibatch_size: int = 64
+    clip: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    option_entropy: float = 1e-2
+    value_weight: float = 0.5
+    max_grad_norm: float = 10.0
+
+
+def _clipped(logp: Tensor, old_logp: Tensor, adv: Tensor, clip: float) -> Tensor:
+    ratio = (logp - old_logp).clamp(max=15.0).exp()
+    return -torch.min(adv * ratio, adv * ratio.clamp(1.0 - clip, 1.0 + clip)).mean()
+
+
+def _normalised(x: Tensor) -> Tensor:
+    return (x - x.mean()) / (x.std() + 1e-8) if x.numel() > 1 else x * 0.0
+
+
+def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tensor, settings: PPOSettings,
+               optimizer: torch.optim.Optimizer) -> dict:  # fmt: skip
+    """Several epochs of minibatch PPO on one rollout batch (rewards (T, N) from the discriminator); the optimizer
+    holds the policy's and the critic's parameters. Returns the last epoch's mean losses."""
+    with torch.no_grad():
+        t_len, n = batch.valid.shape
+        flat = batch.obs.reshape(t_len * n, -1)
+        values = critic(flat).reshape(t_len, n, -1)  # (T, N, K)
+        tokens = torch.cat([step_tokens(policy, obs, batch.tasks) for obs in batch.policy_obs])
+        p_next = option_distribution(policy, tokens, batch.prev_option.reshape(-1)).probs.reshape(t_len, n, -1)
+        v_hi = (values * p_next).sum(-1)
+        v_lo = values.gather(-1, batch.option[..., None])[..., 0]
+        adv_hi, ret_hi = gae(rewards, v_hi, batch.valid, settings.gamma, settings.lam)
+        adv_lo, ret_lo = gae(rewards, v_lo, batch.valid, settings.gamma, settings.lam)
+
+    idx = batch.valid.reshape(-1).nonzero().squeeze(1)  # only the steps inside an episode
+    obs_keys = list(batch.policy_obs[0])
+    policy_obs = {key: torch.cat([o[key] for o in batch.policy_obs]) for key in obs_keys}  # (T*N, ...)
+    tasks = batch.tasks * t_len
+    fields = dict(obs=flat, prev=batch.prev_option.reshape(-1), option=batch.option.reshape(-1),
+                  action=batch.action.reshape(t_len * n, -1), lp_o=batch.logp_option.reshape(-1),
+                  lp_a=batch.logp_action.reshape(-1), adv_hi=adv_hi.reshape(-1), adv_lo=adv_lo.reshape(-1),
+                  ret_hi=ret_hi.reshape(-1), ret_lo=ret_lo.reshape(-1), p_next=p_next.reshape(t_len * n, -1))  # fmt: skip
+    stats = {}
+    for _ in range(settings.epochs):
+        totals = {"option_loss": 0.0, "action_loss": 0.0, "value_loss": 0.0, "option_entropy": 0.0}
+        order = idx[torch.randperm(idx.numel())]
+        chunks = order.split(settings.minibatch_size)
+        for mb in chunks:
+            f = {key: v[mb] for key, v in fields.items()}
+            tokens = step_tokens(policy, {key: v[mb] for key, v in policy_obs.items()}, [tasks[i] for i in mb])
+            options = option_distribution(policy, tokens, f["prev"])
+            actions = action_distribution(policy, tokens, f["option"])
+            option_loss = _clipped(options.log_prob(f["option"]), f["lp_o"], _normalised(f["adv_hi"]), settings.clip)
+            action_loss = _clipped(actions.log_prob(f["action"]).sum(-1), f["lp_a"], _normalised(f["adv_lo"]),
+                                   settings.clip)  # fmt: skip
+            v = critic(f["obs"])
+            value_loss = ((v.gather(-1, f["option"][:, None])[:, 0] - f["ret_lo"]) ** 2).mean() + (
+                ((v * f["p_next"]).sum(-1) - f["ret_hi"]) ** 2).mean()
+            entropy = options.entropy().mean()
+            loss = option_loss + action_loss + settings.value_weight * value_loss - settings.option_entropy * entropy
+            optimizer.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_([p for g in optimizer.param_groups for p in g["params"]], settings.max_grad_norm)
+            optimizer.step()
+            for key, value in (("option_loss", option_loss), ("action_loss", action_loss),
+                               ("value_loss", value_loss), ("option_entropy", entropy)):  # fmt: skip
+                totals[key] += float(value.detach()) / len(chunks)
+        stats = totals
+    return stats

@@ -1,0 +1,104 @@
+"""Sampling the hierarchical policy in a LeRobot vector env, the way `lerobot-eval` feeds a policy.
+
+Each call runs one batch of episodes (one per sub-env) until every episode has ended, as `lerobot-eval` does
+(LeRobot's envs freeze a sub-env after its episode ends); the steps after an episode's end are marked
+invalid. Observations go through `preprocess_observation`, the env's and the policy's preprocessors;
+sampled actions through the policy's and the env's postprocessors. What is stored for training is what the
+policy saw (normalised observations) and did (normalised actions, options and their log-probabilities).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_casil.option_gail.hierarchy import action_distribution, option_distribution, step_tokens
+from lerobot_casil.option_gail.options import flat_obs
+
+
+@dataclass
+class RolloutBatch:
+    """T steps x N envs (one episode each). `obs` (T, N, D) flat vector observations; `policy_obs` the
+    preprocessed observation dict per step (for re-encoding in the PPO update); `valid` (T, N) False after an
+    episode's end."""
+
+    obs: Tensor
+    policy_obs: list[dict[str, Tensor]]
+    tasks: list[str]
+    action: Tensor  # (T, N, A) normalised
+    prev_option: Tensor  # (T, N) in 0..K
+    option: Tensor  # (T, N)
+    logp_option: Tensor  # (T, N)
+    logp_action: Tensor  # (T, N)
+    valid: Tensor  # (T, N) bool
+    success: np.ndarray  # (N,) the env's own success flag (reported, never a reward)
+
+    @property
+    def env_steps(self) -> int:
+        return int(self.valid.sum())
+
+
+def _task_strings(env, n: int) -> list[str]:
+    for attr in ("task_description", "task"):
+        try:
+            return list(env.call(attr))
+        except (AttributeError, NotImplementedError):
+            continue
+    return [""] * n
+
+
+def _successes(info: dict, n: int) -> np.ndarray:
+    final = info.get("final_info")
+    source = final if isinstance(final, dict) else info
+    flag = source.get("is_success") if isinstance(source, dict) else None
+    return np.zeros(n, dtype=bool) if flag is None else np.asarray(flag, dtype=bool).reshape(n)
+
+
+@torch.no_grad()
+def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[int]) -> RolloutBatch:
+    """One episode per sub-env of `env` (seeded with `seeds`), options and actions sampled from the policy.
+    `processors`: (env_preprocessor, env_postprocessor, preprocessor, postprocessor)."""
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.utils.constants import ACTION
+
+    env_pre, env_post, pre, post = processors
+    n = env.num_envs
+    k = policy.config.num_options
+    observation, _ = env.reset(seed=seeds)
+    tasks = _task_strings(env, n)
+    prev = torch.full((n,), k, dtype=torch.long)
+    done = np.zeros(n, dtype=bool)
+    success = np.zeros(n, dtype=bool)
+    steps: dict[str, list] = {key: [] for key in ("obs", "policy_obs", "action", "prev", "option", "lp_o", "lp_a",
+                                                  "valid")}  # fmt: skip
+    max_steps = env.call("_max_episode_steps")[0]
+    for _ in range(max_steps):
+        if done.all():
+            break
+        batch = pre(env_pre({**preprocess_observation(observation), "task": tasks}))
+        obs = {key: batch[key] for key in obs_keys}
+        tokens = step_tokens(policy, obs, tasks)
+        options = option_distribution(policy, tokens, prev)
+        option = options.sample()
+        actions = action_distribution(policy, tokens, option)
+        action = actions.sample()
+        env_action = env_post({ACTION: post(action)})[ACTION]
+        observation, _, terminated, truncated, info = env.step(env_action.cpu().numpy())
+        steps["obs"].append(flat_obs(obs, obs_keys))
+        steps["policy_obs"].append(obs)
+        steps["action"].append(action)
+        steps["prev"].append(prev)
+        steps["option"].append(option)
+        steps["lp_o"].append(options.log_prob(option))
+        steps["lp_a"].append(actions.log_prob(action).sum(-1))
+        steps["valid"].append(torch.from_numpy(~done))
+        ended = (terminated | truncated) & ~done
+        success |= _successes(info, n) & ended
+        done |= ended
+        prev = option
+    stack = {key: torch.stack(v) for key, v in steps.items() if key != "policy_obs"}
+    return RolloutBatch(stack["obs"], steps["policy_obs"], tasks, stack["action"], stack["prev"], stack["option"],
+                        stack["lp_o"], stack["lp_a"], stack["valid"], success)  # fmt: skip

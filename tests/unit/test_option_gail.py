@@ -1,0 +1,155 @@
+"""Option-GAIL's pieces in-process: the EM step's Viterbi, the discriminator, GAE and one hierarchical PPO update."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from support.policies import make_any
+
+from lerobot_casil.option_gail.discriminator import OptionDiscriminator
+from lerobot_casil.option_gail.options import DemoEpisode, demo_steps, viterbi
+from lerobot_casil.option_gail.ppo import OptionCritic, PPOSettings, gae, ppo_update
+from lerobot_casil.option_gail.rollouts import RolloutBatch
+from lerobot_casil.option_gail.trainer import load_demos, update_discriminator
+
+OBS_KEYS = ["observation.environment_state", "observation.state"]
+
+
+def test_viterbi_finds_the_most_likely_option_sequence():
+    torch.manual_seed(0)
+    t_len, k = 5, 3
+    log_trans = torch.randn(t_len, k + 1, k).log_softmax(-1)
+    log_act = torch.randn(t_len, k) * 2
+    best, best_score = None, -float("inf")
+    for seq in itertools.product(range(k), repeat=t_len):
+        score, prev = 0.0, k
+        for t, c in enumerate(seq):
+            score += float(log_trans[t, prev, c] + log_act[t, c])
+            prev = c
+        if score > best_score:
+            best, best_score = list(seq), score
+    assert viterbi(log_trans, log_act).tolist() == best
+
+
+def test_gae_stops_at_each_episode_end():
+    rewards = torch.ones(4, 2)
+    values = torch.zeros(4, 2)
+    valid = torch.tensor([[True, True], [True, True], [True, False], [False, False]])
+    adv, ret = gae(rewards, values, valid, gamma=0.5, lam=1.0)
+    assert torch.allclose(adv[:, 0], torch.tensor([1.75, 1.5, 1.0, 0.0]))  # 3 steps, then nothing
+    assert torch.allclose(adv[:, 1], torch.tensor([1.5, 1.0, 0.0, 0.0]))
+    assert torch.equal(ret, adv)  # zero values
+
+
+@pytest.fixture(scope="module")
+def hbc_and_demos(fetch_dataset):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy, meta = make_any("hbc", fetch_dataset, text_encoder="hashing", dropout=0.0)
+    policy.eval()
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    demos = load_demos("local/casil_fetch", fetch_dataset, pre, OBS_KEYS)
+    return policy, demos
+
+
+def test_demos_are_normalised_and_get_one_option_per_step(hbc_and_demos):
+    policy, demos = hbc_and_demos
+    assert len(demos) == 12 and all(isinstance(d, DemoEpisode) for d in demos)
+    obs, action, prev, option = demo_steps(policy, demos, OBS_KEYS)
+    n = sum(d.action.shape[0] for d in demos)
+    assert obs.shape == (n, 28) and action.shape == (n, 4)
+    assert abs(float(action.mean())) < 0.2 and 0.7 < float(action.std()) < 1.3  # the preprocessor's MEAN_STD
+    k = policy.config.num_options
+    assert int((prev == k).sum()) == 12  # each episode starts from the start option
+    assert option.max() < k and prev.max() <= k
+
+
+def test_discriminator_separates_demo_steps_from_random_ones(hbc_and_demos):
+    policy, demos = hbc_and_demos
+    torch.manual_seed(0)
+    demo = demo_steps(policy, demos, OBS_KEYS)
+    n, k = demo[0].shape[0], policy.config.num_options
+    random_steps = (demo[0][torch.randperm(n)], torch.randn(n, 4) * 1.5, torch.randint(k + 1, (n,)),
+                    torch.randint(k, (n,)))  # fmt: skip
+    disc = OptionDiscriminator(28, 4, k)
+    opt = torch.optim.Adam(disc.parameters(), lr=1e-3)
+    update_discriminator(disc, opt, random_steps, demo, epochs=40, batch_size=128)
+    with torch.no_grad():
+        held_out = (demo[0], torch.randn(n, 4) * 1.5, torch.randint(k + 1, (n,)), torch.randint(k, (n,)))
+        random_right = float((disc(*held_out) > 0).float().mean())  # fresh random steps: called "policy"
+        demo_right = float((disc(*demo) < 0).float().mean())
+        assert (random_right + demo_right) / 2 > 0.85
+        assert float(disc.reward(*demo).mean()) > 3 * float(disc.reward(*held_out).mean())
+
+
+def _sampled_batch(policy, obs_rows: torch.Tensor, t_len: int, n: int, seed: int) -> RolloutBatch:
+    """Options and actions sampled from the policy at fixed states, laid out as a rollout (T, N)."""
+    from lerobot_casil.option_gail.hierarchy import action_distribution, option_distribution, step_tokens
+
+    torch.manual_seed(seed)
+    k = policy.config.num_options
+    policy_obs, cols = [], {key: [] for key in ("prev", "option", "action", "lp_o", "lp_a")}
+    prev = torch.full((n,), k, dtype=torch.long)
+    with torch.no_grad():
+        for t in range(t_len):
+            rows = obs_rows[t * n : (t + 1) * n]
+            obs = {"observation.environment_state": rows[:, :18], "observation.state": rows[:, 18:]}
+            tokens = step_tokens(policy, obs, [policy.config.tasks[0]] * n)
+            options = option_distribution(policy, tokens, prev)
+            option = options.sample()
+            actions = action_distribution(policy, tokens, option)
+            action = actions.sample()
+            for key, value in (("prev", prev), ("option", option), ("action", action),
+                               ("lp_o", options.log_prob(option)), ("lp_a", actions.log_prob(action).sum(-1))):
+                cols[key].append(value)
+            policy_obs.append(obs)
+            prev = option
+    flat = torch.stack([torch.cat([o["observation.environment_state"], o["observation.state"]], -1) for o in policy_obs])
+    s = {key: torch.stack(v) for key, v in cols.items()}
+    return RolloutBatch(flat, policy_obs, [policy.config.tasks[0]] * n, s["action"], s["prev"], s["option"],
+                        s["lp_o"], s["lp_a"], torch.ones(t_len, n, dtype=torch.bool), np.zeros(n, dtype=bool))
+
+
+def test_one_ppo_update_raises_the_discriminator_reward_of_sampled_actions(hbc_and_demos):
+    import copy
+
+    policy, demos = hbc_and_demos
+    policy = copy.deepcopy(policy)  # the fixture's policy stays as trained for the other tests
+    torch.manual_seed(1)
+    demo = demo_steps(policy, demos, OBS_KEYS)
+    t_len, n = 16, 16
+    states = demo[0][torch.randperm(demo[0].shape[0])[: t_len * n]]
+    before = _sampled_batch(policy, states, t_len, n, seed=2)
+    disc = OptionDiscriminator(28, 4, policy.config.num_options)
+    update_discriminator(disc, torch.optim.Adam(disc.parameters(), lr=1e-3),
+                         tuple(x.reshape(t_len * n, *x.shape[2:]) for x in (before.obs, before.action,
+                                                                           before.prev_option, before.option)),
+                         demo, epochs=10, batch_size=128)  # fmt: skip
+
+    def mean_reward(batch):
+        with torch.no_grad():
+            return float(disc.reward(batch.obs.reshape(t_len * n, -1), batch.action.reshape(t_len * n, -1),
+                                     batch.prev_option.reshape(-1), batch.option.reshape(-1)).mean())  # fmt: skip
+
+    critic = OptionCritic(28, policy.config.num_options)
+    optimizer = torch.optim.Adam([{"params": policy.parameters(), "lr": 1e-3}, {"params": critic.parameters()}])
+    rewards = disc.reward(before.obs.reshape(t_len * n, -1), before.action.reshape(t_len * n, -1),
+                          before.prev_option.reshape(-1), before.option.reshape(-1)).detach().reshape(t_len, n)
+    # gamma 0: each step's advantage is its own reward (less the critic's guess), the effect under test
+    ppo_update(policy, critic, before, rewards, PPOSettings(epochs=4, gamma=0.0), optimizer)
+    after = _sampled_batch(policy, states, t_len, n, seed=2)
+    assert mean_reward(after) > mean_reward(before) * 1.2
+
+
+def test_a_checkpoint_that_is_not_hbc_is_refused_with_the_fix(fetch_dataset, tmp_path):
+    from lerobot_casil.option_gail.trainer import OptionGAILConfig, OptionGAILError, load_hbc
+
+    bc, _ = make_any("bc", fetch_dataset, text_encoder="hashing")
+    bc.save_pretrained(tmp_path / "bc")
+    with pytest.raises(OptionGAILError, match="holds a 'bc' checkpoint.*lerobot-train --config_path=configs/policy/hbc"):
+        load_hbc(tmp_path / "bc")
+    with pytest.raises(OptionGAILError, match="no config.json"):
+        load_hbc(tmp_path)
+    with pytest.raises(OptionGAILError, match="num_envs"):
+        OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path, num_envs=0)
