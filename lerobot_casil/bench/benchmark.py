@@ -25,7 +25,9 @@ and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), bc, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
-use LeRobot's defaults). Option-GAIL and the Humanoid tasks are not run (rows marked so).
+use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
+from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
+by lerobot-eval: its cell keeps the success-vs-env-steps curve). The Humanoid tasks are not run.
 """
 
 from __future__ import annotations
@@ -54,12 +56,14 @@ METHODS = {
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
+    # H-BC's cell, then `casil-option-gail` from its checkpoint for --option-gail-env-steps in the evaluation env
+    "option_gail": ("Option-GAIL", ["--config_path=configs/policy/hbc.json"]),
     "act": ("ACT (CPU-sized)", ["--config_path=configs/policy/act.json"]),
     "diffusion": ("Diffusion Policy (CPU-sized)", ["--config_path=configs/policy/diffusion.json"]),
     "act_default": ("ACT (LeRobot defaults)", ["--config_path=configs/policy/act_default.json"]),
     "diffusion_default": ("Diffusion Policy (LeRobot defaults)", ["--config_path=configs/policy/diffusion_default.json"]),
 }
-NOT_RUN = ["Option-GAIL"]
+NOT_RUN: list[str] = []
 ENVS = ("kitchen", "fetch", "maze")
 SUBTASK_ENVS = ("kitchen", "maze")
 PRESETS = {
@@ -105,6 +109,8 @@ def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
     """Everything that changes the result is in the name, so a rerun with other settings never reuses a cell
     (the defaults, state observations unperturbed, add nothing, so older cells stay valid)."""
     name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
+    if method == "option_gail":
+        name += f"__{args.option_gail_env_steps}envsteps"
     if args.observations == "camera":
         name += f"__camera{args.image_size}"
     return name + ("__perturbed" if args.perturb else "")
@@ -133,10 +139,14 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         stats=train_stats,
     )
     train_s = time.perf_counter() - t0
+    ckpt = run_dir / "checkpoints/last/pretrained_model"
+    online = option_gail(ckpt, env, name, args) if method == "option_gail" else {}
+    ckpt = Path(online.get("checkpoint", ckpt))
     log(f"{name}: evaluating {args.eval_episodes} episodes")
     t0 = time.perf_counter()
-    overall = evaluate(run_dir / "checkpoints/last/pretrained_model", env, args.eval_episodes, args.eval_seed,
-                       args.work / "evals" / name, "benchmark", eval_env_args(camera_size(args), args.perturb))
+    overall = online.pop("overall", None) or evaluate(ckpt, env, args.eval_episodes, args.eval_seed,
+                                                      args.work / "evals" / name, "benchmark",
+                                                      eval_env_args(camera_size(args), args.perturb))  # fmt: skip
     result = {
         "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
         "success": overall["pc_success"] / 100.0,
@@ -145,9 +155,11 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         "eval_episodes": overall["n_episodes"], "train_s": train_s, "eval_s": time.perf_counter() - t0,
         "observations": args.observations, "image_size": camera_size(args), "perturbed": args.perturb,
         "train_peak_rss_mb": train_stats["peak_rss_mb"], **training_rates(train_log),
+        **{k: v for k, v in online.items() if k != "checkpoint"},
     }
     if not args.keep_checkpoints:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
+        shutil.rmtree(run_dir / "option_gail" / "checkpoints", ignore_errors=True)
     cell_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = cell_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
@@ -155,6 +167,34 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     subtasks = "" if result["subtasks"] is None else f", subtasks {result['subtasks']:.2f}"
     log(f"{name}: success {100 * result['success']:.1f} %{subtasks}, train {train_s / 60:.1f} min")
     return result
+
+
+def option_gail(start: Path, env: str, name: str, args) -> dict:
+    """`casil-option-gail` from the H-BC checkpoint `start` in the evaluation env (resumed if interrupted), and
+    lerobot-eval of each of its checkpoints: {checkpoint, overall (the last one's metrics), env_steps,
+    option_gail_s, curve}."""
+    out = args.work / "runs" / name / "option_gail"
+    env_args = [f"--env.type=casil_{env}", *eval_env_args(camera_size(args), args.perturb)]
+    every = max(1, args.option_gail_env_steps // 5)
+    log(f"{name}: Option-GAIL for {args.option_gail_env_steps} env steps")
+    t0 = time.perf_counter()
+    resume = ["--resume"] if (out / "checkpoints" / "last" / "training_state.pt").is_file() else []
+    run_cli([str(BIN / "casil-option-gail"), f"--policy.path={start}", f"--output_dir={out}", *env_args,
+             f"--env-steps={args.option_gail_env_steps}", f"--save-every={every}",
+             f"--steps-per-iteration={min(2048, args.option_gail_env_steps)}", *resume],
+            args.work / "logs" / f"{name}.option_gail.log", "benchmark")  # fmt: skip
+    seconds = time.perf_counter() - t0
+    curve = []
+    for ckpt in sorted(p for p in (out / "checkpoints").iterdir() if p.name.isdigit()):
+        overall = evaluate(ckpt / "pretrained_model", env, args.eval_episodes, args.eval_seed,
+                           args.work / "evals" / f"{name}__{ckpt.name}", "benchmark",
+                           eval_env_args(camera_size(args), args.perturb))  # fmt: skip
+        curve.append({"env_steps": int(ckpt.name), "success": overall["pc_success"] / 100.0})
+    curve.insert(0, {"env_steps": 0, "success": None})  # the H-BC start: its score is the hbc cell's
+    progress = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
+    return {"checkpoint": str(out / "checkpoints" / "last" / "pretrained_model"), "overall": overall,
+            "env_steps": progress[-1]["env_steps"],
+            "option_gail_s": progress[-1]["wall_s"], "option_gail_call_s": seconds, "curve": curve}
 
 
 def summarize(cells: list[dict], args) -> dict:
@@ -273,6 +313,8 @@ def main(argv=None):
                    help="state: robot + object state; camera: one video camera + the robot's own state")
     p.add_argument("--image-size", type=int, default=64, help="camera pixels (square), with --observations camera")
     p.add_argument("--perturb", action="store_true", help="evaluate with action noise and random pushes")
+    p.add_argument("--option-gail-env-steps", type=int, default=100_000,
+                   help="online env steps of the option_gail method (after its H-BC training)")
     args = p.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what made the tables, written beside them
     quiet_library_output(log)

@@ -15,7 +15,7 @@ def test_tiny_grid_writes_tables_and_resumes(tmp_path, monkeypatch, capsys):
     assert (row["method"], row["env"], row["demos"], row["seeds"]) == ("bc", "maze", 2, 1)
     assert 0.0 <= row["success_mean"] <= 1.0 and 0.0 <= row["subtasks_mean"] <= 4.0
     table = (tmp_path / "out" / "results.md").read_text()
-    assert "| BC |" in table and "| Option-GAIL | not run |" in table
+    assert "| BC |" in table
     assert (tmp_path / "out" / "success_vs_demos.png").stat().st_size > 0
 
     # A second run finds the finished cell and trains nothing.
@@ -46,3 +46,17 @@ def test_camera_cells_train_and_evaluate_on_the_recorded_observations(tmp_path):
     (row,) = result["rows"]
     assert row["train_peak_rss_mb"] > 100  # a torch process; the kernel's figure for that child alone
     assert "samples/s" in (tmp_path / "out" / "results.md").read_text()
+
+
+def test_option_gail_cells_start_from_the_hbc_training_and_keep_a_curve(tmp_path):
+    args = ["--methods", "option_gail", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2",
+            "--eval-episodes", "2", "--option-gail-env-steps", "100", "--work", str(tmp_path / "work"),
+            "--out", str(tmp_path / "out")]
+    bench.main(args)
+    (cell,) = (tmp_path / "work" / "cells").glob("*.json")
+    assert cell.name.endswith("__100envsteps.json")
+    result = json.loads(cell.read_text())
+    assert result["env_steps"] >= 100 and result["option_gail_s"] > 0
+    assert [c["env_steps"] for c in result["curve"]][0] == 0 and result["curve"][-1]["env_steps"] == result["env_steps"]
+    assert result["success"] == result["curve"][-1]["success"]  # the last checkpoint is the cell's score
+    assert "| Option-GAIL |" in (tmp_path / "out" / "results.md").read_text()
