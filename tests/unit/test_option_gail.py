@@ -153,3 +153,13 @@ def test_a_checkpoint_that_is_not_hbc_is_refused_with_the_fix(fetch_dataset, tmp
         load_hbc(tmp_path)
     with pytest.raises(OptionGAILError, match="num_envs"):
         OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path, num_envs=0)
+
+
+def test_resume_without_a_run_and_a_second_run_into_one_folder_are_refused(tmp_path):
+    from lerobot_casil.option_gail.trainer import OptionGAILConfig, OptionGAILError, _Run
+
+    with pytest.raises(OptionGAILError, match="no checkpoint to resume"):
+        _Run(OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path / "run", resume=True))
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    with pytest.raises(OptionGAILError, match="already holds an Option-GAIL run; pass --resume"):
+        _Run(OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path / "run"))
