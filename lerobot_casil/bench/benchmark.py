@@ -185,12 +185,12 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
             args.work / "logs" / f"{name}.option_gail.log", "benchmark")  # fmt: skip
     seconds = time.perf_counter() - t0
     curve = []
-    for ckpt in sorted(p for p in (out / "checkpoints").iterdir() if p.name.isdigit()):
-        overall = evaluate(ckpt / "pretrained_model", env, args.eval_episodes, args.eval_seed,
-                           args.work / "evals" / f"{name}__{ckpt.name}", "benchmark",
-                           eval_env_args(camera_size(args), args.perturb))  # fmt: skip
-        curve.append({"env_steps": int(ckpt.name), "success": overall["pc_success"] / 100.0})
-    curve.insert(0, {"env_steps": 0, "success": None})  # the H-BC start: its score is the hbc cell's
+    starts = [(0, start)] + [(int(p.name), p / "pretrained_model")  # the H-BC start, then every checkpoint
+                             for p in sorted((out / "checkpoints").iterdir()) if p.name.isdigit()]  # fmt: skip
+    for steps, ckpt in starts:
+        overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, args.work / "evals" / f"{name}__{steps:09d}",
+                           "benchmark", eval_env_args(camera_size(args), args.perturb))  # fmt: skip
+        curve.append({"env_steps": steps, "success": overall["pc_success"] / 100.0})
     progress = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
     return {"checkpoint": str(out / "checkpoints" / "last" / "pretrained_model"), "overall": overall,
             "env_steps": progress[-1]["env_steps"],
