@@ -102,3 +102,23 @@ def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[in
     stack = {key: torch.stack(v) for key, v in steps.items() if key != "policy_obs"}
     return RolloutBatch(stack["obs"], steps["policy_obs"], tasks, stack["action"], stack["prev"], stack["option"],
                         stack["lp_o"], stack["lp_a"], stack["valid"], success)  # fmt: skip
+
+
+def concat_batches(batches: list[RolloutBatch]) -> RolloutBatch:
+    """Batches of episodes side by side (N = the sum of their envs), padded to the longest with invalid steps."""
+    t_len = max(b.valid.shape[0] for b in batches)
+
+    def pad(x: Tensor, b: RolloutBatch) -> Tensor:
+        extra = t_len - x.shape[0]
+        return x if extra == 0 else torch.cat([x, x[-1:].expand(extra, *x.shape[1:])])
+
+    def cat(name: str) -> Tensor:
+        return torch.cat([pad(getattr(b, name), b) for b in batches], dim=1)
+
+    valid = torch.cat([torch.cat([b.valid, b.valid.new_zeros(t_len - b.valid.shape[0], b.valid.shape[1])])
+                       for b in batches], dim=1)  # fmt: skip
+    policy_obs = [{key: torch.cat([b.policy_obs[min(t, len(b.policy_obs) - 1)][key] for b in batches])
+                   for key in batches[0].policy_obs[0]} for t in range(t_len)]  # fmt: skip
+    return RolloutBatch(cat("obs"), policy_obs, [t for b in batches for t in b.tasks], cat("action"),
+                        cat("prev_option"), cat("option"), cat("logp_option"), cat("logp_action"), valid,
+                        np.concatenate([b.success for b in batches]))  # fmt: skip

@@ -31,7 +31,7 @@ import torch
 from lerobot_casil.option_gail.discriminator import OptionDiscriminator
 from lerobot_casil.option_gail.options import DemoEpisode, demo_steps
 from lerobot_casil.option_gail.ppo import OptionCritic, PPOSettings, ppo_update
-from lerobot_casil.option_gail.rollouts import RolloutBatch, sample_episodes
+from lerobot_casil.option_gail.rollouts import RolloutBatch, concat_batches, sample_episodes
 
 logger = logging.getLogger(__name__)
 TRAINING_STATE = "training_state.pt"
@@ -290,24 +290,21 @@ def train(cfg: OptionGAILConfig, log=print) -> Path:
                                         list(range(first_seed, first_seed + cfg.num_envs)))  # fmt: skip
                 batches.append(batch)
                 sampled += batch.env_steps
+            batch = concat_batches(batches)  # one PPO update on all of the iteration's episodes
             demo = demo_steps(run.policy, demos, run.obs_keys)
-            steps = [torch.cat(parts) for parts in zip(*(_policy_steps(b) for b in batches), strict=True)]
-            accuracy = update_discriminator(run.disc, run.disc_opt, steps, demo, cfg.discriminator_epochs,
-                                            cfg.discriminator_batch_size)  # fmt: skip
+            accuracy = update_discriminator(run.disc, run.disc_opt, _policy_steps(batch), demo,
+                                            cfg.discriminator_epochs, cfg.discriminator_batch_size)  # fmt: skip
             warmup = run.iteration < cfg.critic_warmup_iterations
             run.ppo_opt.param_groups[0]["lr"] = 0.0 if warmup else cfg.policy_lr
-            rewards, stats = [], {}
-            for batch in batches:
-                r = _rewards(run.disc, batch)
-                rewards.append(float(r.sum() / batch.valid.sum()))
-                stats = ppo_update(run.policy, run.critic, batch, r, cfg.ppo, run.ppo_opt)
+            rewards = _rewards(run.disc, batch)
+            stats = ppo_update(run.policy, run.critic, batch, rewards, cfg.ppo, run.ppo_opt)
             run.env_steps += sampled
             run.iteration += 1
             run.wall_s += time.perf_counter() - t0
-            success = float(np.mean(np.concatenate([b.success for b in batches])))
+            success = float(np.mean(batch.success))
             line = {"iteration": run.iteration, "env_steps": run.env_steps, "wall_s": run.wall_s,
                     "sampled_success": success, "discriminator_accuracy": accuracy,
-                    "mean_reward": float(np.mean(rewards)), "critic_only": warmup, **stats}  # fmt: skip
+                    "mean_reward": float(rewards.sum() / batch.valid.sum()), "critic_only": warmup, **stats}  # fmt: skip
             with progress.open("a") as f:
                 f.write(json.dumps(line) + "\n")
             log(f"iteration {run.iteration}: {run.env_steps}/{cfg.env_steps} env steps, sampled success "

@@ -163,3 +163,16 @@ def test_resume_without_a_run_and_a_second_run_into_one_folder_are_refused(tmp_p
     (tmp_path / "run" / "checkpoints").mkdir(parents=True)
     with pytest.raises(OptionGAILError, match="already holds an Option-GAIL run; pass --resume"):
         _Run(OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path / "run"))
+
+
+def test_batches_of_different_lengths_go_side_by_side(hbc_and_demos):
+    from lerobot_casil.option_gail.rollouts import concat_batches
+
+    policy, demos = hbc_and_demos
+    states = demo_steps(policy, demos, OBS_KEYS)[0]
+    a, b = _sampled_batch(policy, states[:12], 3, 4, seed=0), _sampled_batch(policy, states[:10], 5, 2, seed=1)
+    both = concat_batches([a, b])
+    assert both.valid.shape == (5, 6) and both.obs.shape == (5, 6, 28) and len(both.tasks) == 6
+    assert both.valid[:3, :4].all() and not both.valid[3:, :4].any() and both.valid[:, 4:].all()
+    assert torch.equal(both.action[:, 4:], b.action) and torch.equal(both.option[:3, :4], a.option)
+    assert both.policy_obs[4]["observation.state"].shape == (6, 10) and both.env_steps == a.env_steps + b.env_steps
