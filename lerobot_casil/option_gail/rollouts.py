@@ -61,13 +61,15 @@ def _successes(info: dict, n: int) -> np.ndarray:
 def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[int]) -> RolloutBatch:
     """One episode per sub-env of `env` (seeded with `seeds`), options and actions sampled from the policy.
     `processors`: (env_preprocessor, env_postprocessor, preprocessor, postprocessor)."""
-    from lerobot.envs.utils import preprocess_observation
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
     from lerobot.utils.constants import ACTION
 
     env_pre, env_post, pre, post = processors
     n = env.num_envs
     k = policy.config.num_options
-    observation, _ = env.reset(seed=seeds)
+    # The option thaws LeRobot's frozen-after-the-end sub-envs; without it every batch after the first would
+    # replay the first batch's terminal steps.
+    observation, _ = env.reset(seed=seeds, options={NEW_ROLLOUT_OPTION: True})
     tasks = _task_strings(env, n)
     prev = torch.full((n,), k, dtype=torch.long)
     done = np.zeros(n, dtype=bool)

@@ -176,3 +176,30 @@ def test_batches_of_different_lengths_go_side_by_side(hbc_and_demos):
     assert both.valid[:3, :4].all() and not both.valid[3:, :4].any() and both.valid[:, 4:].all()
     assert torch.equal(both.action[:, 4:], b.action) and torch.equal(both.option[:3, :4], a.option)
     assert both.policy_obs[4]["observation.state"].shape == (6, 10) and both.env_steps == a.env_steps + b.env_steps
+
+
+def test_each_batch_of_episodes_is_new(hbc_and_demos, fetch_dataset):
+    """Two batches in the same vector env start from their own seeds (LeRobot's envs freeze after an episode
+    ends and thaw only for a new rollout), and a batch runs until every episode has ended."""
+    from lerobot.envs.factory import make_env, make_env_pre_post_processors
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_casil.bench.envs.configs import CasILFetchEnv
+    from lerobot_casil.option_gail.rollouts import sample_episodes
+
+    policy, _ = hbc_and_demos
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata("local/casil_fetch", root=fetch_dataset)
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=meta.stats)
+    cfg = CasILFetchEnv(episode_length=12)
+    env = next(iter(next(iter(make_env(cfg, n_envs=2).values())).values()))
+    env_pre, env_post = make_env_pre_post_processors(cfg, policy.config)
+    try:
+        first = sample_episodes(env, policy, (env_pre, env_post, pre, post), OBS_KEYS, [0, 1])
+        second = sample_episodes(env, policy, (env_pre, env_post, pre, post), OBS_KEYS, [2, 3])
+    finally:
+        env.close()
+    assert first.valid.shape == (12, 2) and first.env_steps == 24 == second.env_steps
+    assert not torch.allclose(first.obs[0], second.obs[0])  # new seeds, new start states
+    assert not torch.allclose(second.obs[0], second.obs[-1])  # the second batch moves: not a frozen replay
