@@ -5,27 +5,15 @@
 robot-state observations (`--env.obs_type=pixels_robot_state`), in subprocesses as a user runs them."""
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+from support.cli import run
 
 from lerobot_casil.alignment.subtasks import read_subtask_rows
 from lerobot_casil.bench.envs.fetch import FETCH_PRIORS
 
-BIN = os.path.dirname(sys.executable)
-ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
-
-
-def run(*args, ok=True):
-    out = subprocess.run([os.path.join(BIN, args[0]), *args[1:]], capture_output=True, text=True, timeout=600,
-                         env=ENV)
-    if ok:
-        assert out.returncode == 0, f"{args[0]} failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
-    return out
 
 
 @pytest.fixture(scope="module")
