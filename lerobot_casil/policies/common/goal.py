@@ -77,7 +77,11 @@ class GoalConditioning(nn.Module):
             tasks = self.config.tasks[0]
         if isinstance(tasks, str):
             tasks = [tasks] * b
-        return self.proj(self.text_vectors(list(tasks)).to(device))
+        # A batch holds few distinct tasks: project each once, then gather (this runs every training step).
+        distinct = list(dict.fromkeys(tasks))
+        goals = self.proj(self.text_vectors(distinct).to(device))
+        row = {t: i for i, t in enumerate(distinct)}
+        return goals[torch.tensor([row[t] for t in tasks], device=device)]
 
 
 # Checkpoints written before the goal-text input have no `task_conditioning` in config.json: they were trained
