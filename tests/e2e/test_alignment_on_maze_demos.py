@@ -38,14 +38,20 @@ def _maze_alignment_case(root):
     return frames, kwargs, accuracy
 
 
-def test_neighbour_refinement_finds_the_maze_legs(maze_dataset):
+@pytest.fixture(scope="module")
+def linear_starts(maze_dataset):
+    """controller_em's segmentation with linear controllers only (no refinement), computed once."""
+    frames, kwargs, _ = _maze_alignment_case(maze_dataset)
+    return controller_em_align(frames, 4, neighbours=0, **kwargs)[0]
+
+
+def test_neighbour_refinement_finds_the_maze_legs(maze_dataset, linear_starts):
     """On maze the legs' forces are saturated steering towards the next cell, which no smooth controller
     fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not."""
     frames, kwargs, accuracy = _maze_alignment_case(maze_dataset)
     refined, _ = controller_em_align(frames, 4, **kwargs)
-    linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
     assert accuracy(refined) > 0.9
-    assert accuracy(refined) > accuracy(linear) + 0.04
+    assert accuracy(refined) > accuracy(linear_starts) + 0.04
 
 
 def test_neighbour_search_on_a_subset_segments_the_other_episodes_as_well(maze_dataset, monkeypatch):
@@ -63,18 +69,16 @@ def test_neighbour_search_on_a_subset_segments_the_other_episodes_as_well(maze_d
     assert accuracy(starts, others) > 0.8
 
 
-def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset):
+def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset, linear_starts):
     """`neighbours=0` (the policy's `alignment_neighbours`, casil-annotate's `--neighbours`) gives the linear
     controllers' segmentation, and is part of the cache key, so a cached refined alignment is not reused."""
     from lerobot_casil.alignment import load_episode_arrays
     from lerobot_casil.alignment.cache import cache_key
 
-    frames, kwargs, _ = _maze_alignment_case(maze_dataset)
     meta, tasks = _meta(maze_dataset)
     priors = {tasks[0]: ["A.", "B.", "C.", "D."]}
     result = align_dataset(maze_dataset, meta.features, tasks, priors, "controller_em", use_cache=False, neighbours=0)
-    linear, _ = controller_em_align(frames, 4, neighbours=0, **kwargs)
-    assert [result.starts[e] for e in sorted(result.starts)] == [list(s) for s in linear]
+    assert [result.starts[e] for e in sorted(result.starts)] == [list(s) for s in linear_starts]
     data = load_episode_arrays(maze_dataset, meta.features)
     keys = {cache_key(data, tasks, priors, {"aligner": "controller_em", "neighbours": k}) for k in (0, 5)}
     assert len(keys) == 2

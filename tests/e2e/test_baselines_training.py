@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 import torch
-from support.policies import assert_reload_gives_identical_actions, make_any, rollout, train_steps
+from support.policies import assert_reloads_give_identical_actions, make_any, rollout, train_steps
 
 from lerobot_casil.priors import PriorFileError
 
@@ -47,10 +47,8 @@ def test_hbc_takes_k_from_the_priors_without_reading_their_texts(trained_hbc, fe
     assert explicit.config.num_options == 3
 
 
-@pytest.mark.parametrize("trained", ["trained_bc", "trained_hbc"])
-def test_reload_in_a_fresh_process_gives_identical_actions(trained, request, tmp_path):
-    policy, meta, _ = request.getfixturevalue(trained)
-    assert_reload_gives_identical_actions(policy, meta.stats, tmp_path)
+def test_reload_in_a_fresh_process_gives_identical_actions(trained_bc, trained_hbc, tmp_path):
+    assert_reloads_give_identical_actions([(p, meta.stats) for p, meta, _ in (trained_bc, trained_hbc)], tmp_path)
 
 
 def test_hbc_infers_its_option_online_and_reset_forgets_it(trained_hbc):

@@ -1,34 +1,17 @@
-"""The benchmark command end to end on a tiny grid (real lerobot-train / lerobot-eval), and its resumability."""
+"""The benchmark command end to end on tiny grids (real lerobot-train / lerobot-eval / casil-option-gail), its
+resumability, and Option-GAIL's CLI resuming a run the benchmark started."""
 
 import json
 
 import lerobot_casil.bench.benchmark as bench
 from lerobot_casil.bench.runs import EVAL_PERTURBATION
+from support.cli import run
 
 
-def test_tiny_grid_writes_tables_and_resumes(tmp_path, monkeypatch, capsys):
-    args = ["--methods", "bc", "--envs", "maze", "--demos", "2", "--seeds", "1", "--steps", "2",
-            "--eval-episodes", "2", "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")]
-    bench.main(args)
-    result = json.loads((tmp_path / "out" / "results.json").read_text())
-    (row,) = result["rows"]
-    assert (row["method"], row["env"], row["demos"], row["seeds"]) == ("bc", "maze", 2, 1)
-    assert 0.0 <= row["success_mean"] <= 1.0 and 0.0 <= row["subtasks_mean"] <= 4.0
-    table = (tmp_path / "out" / "results.md").read_text()
-    assert "| BC |" in table
-    assert (tmp_path / "out" / "success_vs_demos.png").stat().st_size > 0
-
-    # A second run finds the finished cell and trains nothing.
-    calls = []
-    monkeypatch.setattr(bench, "run_cli", lambda cmd, log, tag, **kw: calls.append(cmd))
-    bench.main(args)
-    assert calls == []
-    assert json.loads((tmp_path / "out" / "results.json").read_text())["rows"] == result["rows"]
-
-
-def test_camera_cells_train_and_evaluate_on_the_recorded_observations(tmp_path):
+def test_camera_cell_trains_evaluates_on_the_recorded_observations_writes_tables_and_resumes(tmp_path, monkeypatch):
     """`--observations camera --perturb`: a video + robot-state dataset, evaluated by lerobot-eval on the same
-    observation preset under perturbation (lerobot-eval refuses a policy whose inputs the env does not give)."""
+    observation preset under perturbation (lerobot-eval refuses a policy whose inputs the env does not give);
+    the tables and the plot are written, and a second run finds the finished cell and trains nothing."""
     args = ["--methods", "bc", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2",
             "--eval-episodes", "2", "--observations", "camera", "--image-size", "32", "--perturb",
             "--work", str(tmp_path / "work"), "--out", str(tmp_path / "out")]
@@ -44,19 +27,49 @@ def test_camera_cells_train_and_evaluate_on_the_recorded_observations(tmp_path):
     assert "'obs_type': 'pixels_robot_state'" in eval_log and "'image_size': 32" in eval_log
     assert f"'push_prob': {EVAL_PERTURBATION['push_prob']}" in eval_log
     (row,) = result["rows"]
+    assert (row["method"], row["env"], row["demos"], row["seeds"]) == ("bc", "fetch", 2, 1)
+    assert 0.0 <= row["success_mean"] <= 1.0
     assert row["train_peak_rss_mb"] > 100  # a torch process; the kernel's figure for that child alone
-    assert "samples/s" in (tmp_path / "out" / "results.md").read_text()
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert "| BC |" in table and "samples/s" in table
+    assert (tmp_path / "out" / "success_vs_demos.png").stat().st_size > 0
+
+    calls = []
+    monkeypatch.setattr(bench, "run_cli", lambda cmd, log, tag, **kw: calls.append(cmd))
+    bench.main(args)
+    assert calls == []
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["rows"] == result["rows"]
 
 
-def test_option_gail_cells_start_from_the_hbc_training_and_keep_a_curve(tmp_path):
+def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run_resumes(tmp_path):
+    """The option_gail cell: lerobot-train of H-BC, casil-option-gail in the evaluation env (the demos: the
+    dataset of the checkpoint's train_config.json), lerobot-eval of the start and of every checkpoint. Then
+    casil-option-gail --resume on that run continues its env-step count and its progress log."""
+    work = tmp_path / "work"
     args = ["--methods", "option_gail", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2",
-            "--eval-episodes", "2", "--option-gail-env-steps", "100", "--work", str(tmp_path / "work"),
+            "--eval-episodes", "2", "--option-gail-env-steps", "100", "--keep-checkpoints", "--work", str(work),
             "--out", str(tmp_path / "out")]
     bench.main(args)
-    (cell,) = (tmp_path / "work" / "cells").glob("*.json")
+    (cell,) = (work / "cells").glob("*.json")
     assert cell.name.endswith("__100envsteps.json")
     result = json.loads(cell.read_text())
     assert result["env_steps"] >= 100 and result["option_gail_s"] > 0
     assert [c["env_steps"] for c in result["curve"]][0] == 0 and result["curve"][-1]["env_steps"] == result["env_steps"]
     assert result["success"] == result["curve"][-1]["success"]  # the last checkpoint is the cell's score
     assert "| Option-GAIL |" in (tmp_path / "out" / "results.md").read_text()
+
+    name = cell.stem
+    assert "2 demo episodes" in (work / "logs" / f"{name}.option_gail.log").read_text()
+    out_dir = work / "runs" / name / "option_gail"
+    first = [json.loads(line) for line in (out_dir / "progress.jsonl").read_text().splitlines()]
+    assert first[0]["critic_only"] and 0.0 <= first[-1]["sampled_success"] <= 1.0
+    last = out_dir / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((last / "config.json").read_text())["type"] == "hbc"
+    start = work / "runs" / name / "checkpoints" / "last" / "pretrained_model"
+    done = first[-1]["env_steps"]  # a batch of whole episodes can overshoot the 100 asked for
+    log = run("casil-option-gail", f"--policy.path={start}", "--env.type=casil_fetch", "--steps-per-iteration=100",
+              "--save-every=20", f"--output_dir={out_dir}", f"--env-steps={done + 100}", "--resume")  # the cell's settings
+    assert f"{done}/{done + 100} env steps done" in log.stdout + log.stderr
+    lines = [json.loads(line) for line in (out_dir / "progress.jsonl").read_text().splitlines()]
+    assert [x["iteration"] for x in lines] == list(range(1, len(lines) + 1)) and len(lines) > len(first)
+    assert lines[-1]["env_steps"] >= done + 100 and lines[-1]["wall_s"] > first[-1]["wall_s"]

@@ -67,16 +67,6 @@ def train_run(fetch_dataset, tmp_path_factory):
     return out_dir
 
 
-def test_two_runs_with_the_same_seed_give_identical_weights(train_run, fetch_dataset, tmp_path):
-    from safetensors.torch import load_file
-
-    run([str(BIN / "lerobot-train"), f"--output_dir={tmp_path / 'again'}", "--steps=20", *train_args(fetch_dataset)])
-    first = load_file(train_run / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
-    again = load_file(tmp_path / "again" / "checkpoints" / "000020" / "pretrained_model" / "model.safetensors")
-    assert first.keys() == again.keys()
-    assert all((first[k] == again[k]).all() for k in first)  # bit-identical on CPU
-
-
 def test_resume_within_an_epoch_is_bit_exact(fetch_dataset, tmp_path):
     """A run stopped at step 5 and resumed reaches step 10 with exactly the weights of an uninterrupted run:
     weights, optimizer, scheduler and data order all come back from the checkpoint.
@@ -139,13 +129,6 @@ def test_train_writes_a_complete_checkpoint(train_run):
     assert config["task_priors"]["Pick up the block and place it at the target."][0] == "Move the gripper above the block."
 
 
-def test_resume_continues_from_the_checkpoint(train_run):
-    cfg = train_run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-    out = run([str(BIN / "lerobot-train"), f"--config_path={cfg}", "--resume=true", "--steps=40"])
-    assert (train_run / "checkpoints" / "000040").is_dir(), out.stderr[-2000:]
-    assert "step:30" in out.stderr + out.stdout or "step:40" in out.stderr + out.stdout
-
-
 def test_eval_reports_a_success_rate(train_run, tmp_path):
     ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
     run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
@@ -156,7 +139,8 @@ def test_eval_reports_a_success_rate(train_run, tmp_path):
 
 
 @pytest.mark.parametrize("policy_type", ["bc", "hbc"])
-def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fetch_dataset, tmp_path):
+def test_baseline_trains_and_resumes_through_the_cli(policy_type, fetch_dataset, tmp_path):
+    """(lerobot-eval of both baselines' lerobot-train checkpoints: the benchmark tests, tests/e2e/test_benchmark.py.)"""
     out_dir = tmp_path / policy_type
     config = REPO / "configs" / "policy" / f"{policy_type}.json"
     run([str(BIN / "lerobot-train"), f"--config_path={config}", f"--output_dir={out_dir}",
@@ -164,12 +148,10 @@ def test_baseline_trains_resumes_and_evaluates_through_the_clis(policy_type, fet
          "--log_freq=5", "--batch_size=8"])
     ckpt = out_dir / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((ckpt / "config.json").read_text())["type"] == policy_type
-    run([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=20"])
+    out = run([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true",
+               "--steps=20"])
     assert (out_dir / "checkpoints" / "000020").is_dir()
-    eval_dir = tmp_path / "eval"
-    run([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--env.type=casil_fetch", "--eval.n_episodes=2",
-         "--eval.batch_size=2", "--policy.device=cpu", f"--output_dir={eval_dir}"])
-    assert json.loads((eval_dir / "eval_info.json").read_text())["overall"]["n_episodes"] == 2
+    assert "step:20" in out.stdout + out.stderr and "step:5 " not in out.stdout + out.stderr  # continued, not restarted
 
 
 @pytest.mark.parametrize("env_name", ["kitchen", "maze"])

@@ -24,26 +24,9 @@ def train(root, repo_id, out_dir, *extra):
     assert config["task_priors"] == {FETCH_TASK: FETCH_PRIORS}
 
 
-def test_delete_episodes_then_annotate_then_train_on_the_annotations(fetch_dataset, tmp_path):
-    cut = tmp_path / "cut"
-    run("lerobot-edit-dataset", "--repo_id=local/casil_fetch", f"--root={fetch_dataset}", "--new_repo_id=local/cut",
-        f"--new_root={cut}", "--operation.type=delete_episodes", "--operation.episode_indices=[0, 3, 7]")
-    meta = LeRobotDatasetMetadata("local/cut", root=cut)
-    assert meta.total_episodes == 9 and not (cut / DATASET_PRIORS_DIRNAME).exists()
-
-    refused = run("casil-annotate", f"--root={cut}", "--repo-id=local/cut", ok=False)
-    assert refused.returncode != 0 and "--priors" in refused.stderr and "lerobot-edit-dataset" in refused.stderr
-    priors = fetch_dataset / DATASET_PRIORS_DIRNAME
-    run("casil-annotate", f"--root={cut}", "--repo-id=local/cut", f"--priors={priors}",
-        f"--report-dir={tmp_path / 'report'}")
-    rows = read_subtask_rows(cut, LeRobotDatasetMetadata("local/cut", root=cut).features)
-    assert sorted(rows) == list(range(9))  # LeRobot renumbers the episodes that are left
-    assert all([skill for _, skill in episode_rows] == FETCH_PRIORS for episode_rows in rows.values())
-
-    train(cut, "local/cut", tmp_path / "train", "--policy.aligner=annotations", f"--policy.priors_path={priors}")
-
-
-def test_merge_two_datasets_then_train(fetch_dataset, tmp_path):
+def test_merge_delete_annotate_then_train_on_the_annotations(fetch_dataset, tmp_path):
+    """merge two collected datasets -> delete episodes -> casil-annotate (refused without --priors) ->
+    lerobot-train on the annotations (refused without --policy.priors_path)."""
     other = tmp_path / "other"
     collect("fetch", 3, other, "local/casil_fetch", seed=1, progress=False)
     merged = tmp_path / "merged"
@@ -52,9 +35,24 @@ def test_merge_two_datasets_then_train(fetch_dataset, tmp_path):
         f"--operation.roots=['{fetch_dataset}', '{other}']")
     assert LeRobotDatasetMetadata("local/merged", root=merged).total_episodes == 15
 
-    refused = run("lerobot-train", f"--dataset.root={merged}", "--dataset.repo_id=local/merged",
-                  "--policy.type=casil", "--policy.text_encoder=hashing", "--steps=1", "--policy.device=cpu",
+    cut = tmp_path / "cut"
+    run("lerobot-edit-dataset", "--repo_id=local/merged", f"--root={merged}", "--new_repo_id=local/cut",
+        f"--new_root={cut}", "--operation.type=delete_episodes", "--operation.episode_indices=[0, 3, 7]")
+    meta = LeRobotDatasetMetadata("local/cut", root=cut)
+    assert meta.total_episodes == 12 and not (cut / DATASET_PRIORS_DIRNAME).exists()
+
+    refused = run("casil-annotate", f"--root={cut}", "--repo-id=local/cut", ok=False)
+    assert refused.returncode != 0 and "--priors" in refused.stderr and "lerobot-edit-dataset" in refused.stderr
+    priors = fetch_dataset / DATASET_PRIORS_DIRNAME
+    run("casil-annotate", f"--root={cut}", "--repo-id=local/cut", f"--priors={priors}",
+        f"--report-dir={tmp_path / 'report'}")
+    rows = read_subtask_rows(cut, LeRobotDatasetMetadata("local/cut", root=cut).features)
+    assert sorted(rows) == list(range(12))  # LeRobot renumbers the episodes that are left
+    assert all([skill for _, skill in episode_rows] == FETCH_PRIORS for episode_rows in rows.values())
+
+    refused = run("lerobot-train", f"--dataset.root={cut}", "--dataset.repo_id=local/cut", "--policy.type=casil",
+                  "--policy.text_encoder=hashing", "--policy.aligner=annotations", "--steps=1", "--policy.device=cpu",
                   "--policy.push_to_hub=false", "--wandb.enable=false", f"--output_dir={tmp_path / 'refused'}",
                   ok=False)
     assert refused.returncode != 0 and "priors_path" in refused.stderr + refused.stdout
-    train(merged, "local/merged", tmp_path / "train", f"--policy.priors_path={fetch_dataset / DATASET_PRIORS_DIRNAME}")
+    train(cut, "local/cut", tmp_path / "train", "--policy.aligner=annotations", f"--policy.priors_path={priors}")

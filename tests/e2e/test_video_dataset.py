@@ -24,13 +24,16 @@ def video_dataset(tmp_path_factory):
     return root
 
 
-def test_casil_collect_writes_a_video_camera_and_only_the_robot_state(video_dataset, tmp_path):
+def test_casil_collect_writes_a_video_camera_and_only_the_robot_state(video_dataset, tmp_path, capsys):
+    from lerobot_casil.cli.collect import main as casil_collect
+
     meta = LeRobotDatasetMetadata("local/casil_fetch", root=video_dataset)
     assert meta.features["observation.image"]["dtype"] == "video" and meta.video_keys == ["observation.image"]
     assert "observation.environment_state" not in meta.features
     assert list((video_dataset / "videos").rglob("*.mp4"))
-    refused = run("casil-collect", "--env=fetch", "--num-episodes=1", f"--root={tmp_path / 'x'}", "--videos", ok=False)
-    assert refused.returncode != 0 and "--images" in refused.stderr
+    with pytest.raises(SystemExit) as refused:
+        casil_collect(["--env=fetch", "--num-episodes=1", f"--root={tmp_path / 'x'}", "--videos"])
+    assert refused.value.code != 0 and "--images" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_history_windows_from_a_video_equal_lerobots_windows(video_dataset):

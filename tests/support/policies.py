@@ -56,18 +56,28 @@ def rollout(policy, stats, steps=25, seed=3, obs_type="state", probe=None, reset
 
 def assert_reload_gives_identical_actions(policy, stats, tmp_path):
     """Save `policy`, reload it in a fresh Python process (as lerobot-eval does), compare a rollout's actions."""
+    assert_reloads_give_identical_actions([(policy, stats)], tmp_path)
+
+
+def assert_reloads_give_identical_actions(policies, tmp_path):
+    """`assert_reload_gives_identical_actions` for several (policy, stats) pairs, all reloaded in one fresh
+    process (a process start costs more than the rollouts)."""
     import json
     import subprocess
     import sys
 
     import numpy as np
 
-    policy.save_pretrained(tmp_path / "ckpt")
-    actions, _ = rollout(policy, stats)
-    np.save(tmp_path / "expected.npy", actions)
-    (tmp_path / "stats.json").write_text(
-        json.dumps({k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()})
-    )
+    cases = []
+    for i, (policy, stats) in enumerate(policies):
+        case = tmp_path / f"case{i}"
+        policy.save_pretrained(case / "ckpt")
+        actions, _ = rollout(policy, stats)
+        np.save(case / "expected.npy", actions)
+        (case / "stats.json").write_text(
+            json.dumps({k: {s: np.asarray(v).tolist() for s, v in d.items()} for k, d in stats.items()})
+        )
+        cases.append((policy.name, str(case)))
     script = f"""
 import json, sys
 import numpy as np
@@ -75,15 +85,16 @@ from lerobot.policies.factory import get_policy_class
 import lerobot_policy_casil  # the plugin registers itself on import, as in lerobot-eval
 sys.path.insert(0, {str(Path(__file__).parents[1])!r})
 from support.policies import rollout
-stats = {{k: {{s: np.array(v) for s, v in d.items()}} for k, d in json.load(open({str(tmp_path / "stats.json")!r})).items()}}
-policy = get_policy_class({policy.name!r}).from_pretrained({str(tmp_path / "ckpt")!r})
-actions, _ = rollout(policy, stats)
-expected = np.load({str(tmp_path / "expected.npy")!r})
-assert np.array_equal(actions, expected), np.abs(actions - expected).max()
-print("IDENTICAL")
+for name, case in {cases!r}:
+    stats = {{k: {{s: np.array(v) for s, v in d.items()}} for k, d in json.load(open(case + "/stats.json")).items()}}
+    policy = get_policy_class(name).from_pretrained(case + "/ckpt")
+    actions, _ = rollout(policy, stats)
+    expected = np.load(case + "/expected.npy")
+    assert np.array_equal(actions, expected), (name, np.abs(actions - expected).max())
+    print("IDENTICAL", name)
 """
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
-    assert "IDENTICAL" in out.stdout, out.stderr[-3000:]
+    assert out.stdout.count("IDENTICAL") == len(cases), out.stderr[-3000:]
 
 
 def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int = 0, lr: float = 1e-3):
