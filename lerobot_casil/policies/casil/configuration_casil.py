@@ -66,8 +66,14 @@ class CasILConfig(CommonPolicyConfig):
             run yet"), so it also learns to recognise the skill from the observations and the goal.
         gumbel_temperature: Temperature of the straight-through Gumbel-softmax (w/o-cognition mode).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
-            remaining steps. In steps, so keep it well under the shortest skill: a threshold near the length
-            of a short skill ends it too early.
+            remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
+            In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
+            ends it too early.
+        termination_fraction: The part of the threshold that scales with the skill: a skill also ends when
+            the predicted steps left fall below this fraction of its predicted length (steps run so far +
+            steps left). The steps-left head is a regression in log(1 + steps), so its error near the end
+            of a skill grows with the skill's length; a fixed threshold in steps that ends short skills on
+            time leaves long ones running past their end. 0: the fixed threshold alone.
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
@@ -108,6 +114,7 @@ class CasILConfig(CommonPolicyConfig):
 
     # Inference.
     termination_threshold: float = 0.5
+    termination_fraction: float = 0.0
     max_duration_factor: float = 2.0
     skill_order: list[str] = field(default_factory=list)
 
@@ -121,6 +128,10 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
         if self.termination_overshoot < 0:
             raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
+        if self.termination_threshold < 0:
+            raise ValueError(f"termination_threshold must be >= 0 (steps), got {self.termination_threshold}")
+        if not 0.0 <= self.termination_fraction < 1.0:
+            raise ValueError(f"termination_fraction must be in [0, 1), got {self.termination_fraction}")
         if not 0.0 <= self.chain_dropout < 1.0:
             raise ValueError(f"chain_dropout must be in [0, 1), got {self.chain_dropout}")
         for task, skills in self.task_priors.items():

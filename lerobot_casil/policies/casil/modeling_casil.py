@@ -449,7 +449,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
-        st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.max_duration_factor)
+        st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
+                                       cfg.max_duration_factor)
         if commit:
             self._state = st
         return actions[:, -1:]

@@ -2,8 +2,9 @@
 
 At each step every env of the batch either continues its active skill (the low level acts on that skill's
 history) or, when the skill has ended, asks the cognition generator (or a commanded skill) for the next one.
-A skill ends when the low level predicts fewer than `termination_threshold` steps left, or when it has run
-`max_duration_factor` times the duration the generator predicted for it.
+A skill ends when the low level predicts fewer steps left than `termination_threshold` or than
+`termination_fraction` of the skill's predicted length (steps run + steps left), whichever is more, or when it
+has run `max_duration_factor` times the duration the generator predicted for it.
 """
 
 from dataclasses import dataclass
@@ -97,11 +98,12 @@ class RolloutState:
         ran = torch.ones_like(chosen, dtype=torch.bool)
         self.status[rows] = mark_run(self.status[rows], slot_options, slot_valid, chosen, ran)
 
-    def skill_ended(self, remaining: Tensor, threshold: float, max_duration_factor: float) -> Tensor:
+    def skill_ended(self, remaining: Tensor, threshold: float, fraction: float, max_duration_factor: float) -> Tensor:
         """(B,) bool: the active skill is over and another one follows (a slot of the prior still to do, or a
-        commanded skill)."""
+        commanded skill). `remaining` (B,): the low level's predicted steps left, after `elapsed` steps run."""
         has_next = (self.status == TO_DO).any(1)
         if any(self.commanded):  # commanded skills may go beyond the prior's K
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
-        done = (remaining < threshold) | (self.elapsed >= max_duration_factor * self.duration)
+        limit = torch.clamp(fraction * (self.elapsed + remaining), min=threshold)
+        done = (remaining < limit) | (self.elapsed >= max_duration_factor * self.duration)
         return has_next & done

@@ -1,0 +1,50 @@
+"""When a skill ends at run time: the steps-left threshold in steps, its part relative to the skill's length
+(`termination_fraction`), the duration safety net, and no ending while nothing is left to do."""
+
+import pytest
+import torch
+
+from lerobot_casil.policies.casil.cognition import DONE
+from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+from lerobot_casil.policies.casil.rollout import RolloutState
+
+
+def state(elapsed: list[int], slots_left: bool = True) -> RolloutState:
+    b = len(elapsed)
+    st = RolloutState.start(torch.zeros(b, dtype=torch.long), window=4, dim=8, option_emb=torch.zeros(3, 8),
+                            slot_valid=torch.ones(b, 3, dtype=torch.bool), commanded=[[] for _ in range(b)])
+    st.elapsed = torch.tensor(elapsed)
+    st.duration = torch.full((b,), 1000.0)  # the safety net out of the way
+    if not slots_left:
+        st.status[:] = DONE  # every slot of the prior done: this is the last skill
+    return st
+
+
+def test_a_fixed_threshold_in_steps_ends_a_long_skill_only_at_its_very_end():
+    # A 60-step skill 3 steps before its predicted end, a 12-step skill 1 step before.
+    st = state([57, 11])
+    assert st.skill_ended(torch.tensor([3.0, 1.0]), 0.5, 0.0, 2.0).tolist() == [False, False]
+    assert st.skill_ended(torch.tensor([0.4, 0.4]), 0.5, 0.0, 2.0).tolist() == [True, True]
+
+
+def test_the_fraction_scales_the_threshold_with_the_skills_predicted_length():
+    st = state([57, 11, 9])
+    ended = st.skill_ended(torch.tensor([3.0, 1.0, 3.0]), 0.5, 0.1, 2.0).tolist()
+    # 3 < 0.1 * 60; 1 < 0.1 * 12; a short skill with 3 of its 12 steps left goes on (3 > 1.2).
+    assert ended == [True, True, False]
+    # The steps threshold stays the floor: a short skill ends below 0.5 steps left even where 10 % is less.
+    assert state([3]).skill_ended(torch.tensor([0.3]), 0.5, 0.1, 2.0).tolist() == [True]
+
+
+def test_the_safety_net_and_the_last_skill():
+    st = state([20])
+    st.duration = torch.tensor([10.0])
+    assert st.skill_ended(torch.tensor([50.0]), 0.5, 0.1, 2.0).tolist() == [True]  # ran 2 x its duration
+    assert state([57], slots_left=False).skill_ended(torch.tensor([0.0]), 0.5, 0.1, 2.0).tolist() == [False]
+
+
+@pytest.mark.parametrize("field, value", [("termination_fraction", 1.0), ("termination_fraction", -0.1),
+                                          ("termination_threshold", -1.0)])
+def test_bad_termination_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        CasILConfig(**{field: value})
