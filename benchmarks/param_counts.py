@@ -19,6 +19,7 @@ VARIANTS = {
     "casil": {},
     "casil (w/o cognition)": {"cognition_weight": 0.0},
     "bc": {},
+    "bc (bc_small: CasIL's low-level size)": {"n_layers": 2, "dim_feedforward": 512},
     "hbc": {},
 }
 
@@ -33,6 +34,9 @@ def main():
         config_cls = PreTrainedConfig.get_choice_class(name.split()[0])
         policy = make_policy(config_cls(device="cpu", push_to_hub=False, **overrides), ds_meta=meta)
         print(f"| {name} | {sum(p.numel() for p in policy.parameters()):,} |")
+        if name == "casil":  # the part that maps observations to actions, for the equal-footing comparison
+            low = sum(p.numel() for m in (policy.obs_encoder, policy.low_level) for p in m.parameters())
+            print(f"| casil: observation encoder + low level | {low:,} |")
 
 
 if __name__ == "__main__":

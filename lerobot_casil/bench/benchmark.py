@@ -55,6 +55,9 @@ METHODS = {
                      ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
+    # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead
+    # of BC's default, which matches CasIL's total parameter count.
+    "bc_small": ("BC, CasIL's action-network size", ["--config_path=configs/policy/bc_small.json"]),
     "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
     # H-BC's cell, then `casil-option-gail` from its checkpoint for --option-gail-env-steps in the evaluation env
     "option_gail": ("Option-GAIL", ["--config_path=configs/policy/hbc.json"]),

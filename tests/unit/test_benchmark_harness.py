@@ -33,3 +33,25 @@ def test_training_rates_skip_the_first_window_and_take_medians():
     assert rates["samples_per_s"] == 400
     assert abs(rates["data_share"] - 0.02 / 0.08) < 1e-9
     assert training_rates(lines[0]) == {}
+
+
+def test_every_method_config_builds_its_policy_config():
+    """Each benchmark method's `--config_path` exists and its policy fields build that policy type's config
+    (a renamed field or a typo fails here, not an hour into a grid); bc_small is BC at CasIL's low-level size."""
+    import json
+    from pathlib import Path
+
+    from lerobot.configs import PreTrainedConfig
+
+    import lerobot_casil  # noqa: F401  (registers the policy types)
+    from lerobot_casil.bench.benchmark import METHODS
+
+    repo = Path(__file__).resolve().parents[2]
+    built = {}
+    for method, (_, train_args) in METHODS.items():
+        (path,) = [a.split("=", 1)[1] for a in train_args if a.startswith("--config_path=")]
+        fields = dict(json.loads((repo / path).read_text())["policy"])
+        built[method] = PreTrainedConfig.get_choice_class(fields.pop("type"))(**fields)
+    casil = built["casil"]
+    assert (built["bc_small"].n_layers, built["bc_small"].dim_feedforward) == (casil.n_layers, casil.dim_feedforward)
+    assert built["bc"].n_layers > casil.n_layers
