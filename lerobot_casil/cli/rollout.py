@@ -26,6 +26,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--termination-threshold", type=float, default=None,
                    help="end a skill when the low level predicts fewer steps left than this (default: the "
                         "checkpoint's termination_threshold)")
+    p.add_argument("--action-noise", type=float, default=0.0,
+                   help="std of Gaussian noise added to every action (the benchmark's --perturb uses 0.1)")
+    p.add_argument("--push-prob", type=float, default=0.0,
+                   help="per-step probability of a random push (the benchmark's --perturb uses 0.02)")
     args = p.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -51,6 +55,7 @@ def main(argv: list[str] | None = None) -> None:
         obs_type=("pixels_agent_pos" if sees_objects else "pixels_robot_state") if image_keys else "state",
         image_size=policy.config.image_features[image_keys[0]].shape[-1] if image_keys else args.video_size,
         **({} if args.episode_length is None else {"episode_length": args.episode_length}),
+        action_noise=args.action_noise, push_prob=args.push_prob,  # the env config checks their ranges
     )
     env = env_cfg.make_one()
     # Validate the task and the commanded skills before any rollout (a clear error listing the known skills).
@@ -88,6 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "termination_threshold": policy.config.termination_threshold,
+        "action_noise": args.action_noise, "push_prob": args.push_prob,
         "success_rate": float(np.mean([r["success"] for r in records])),
     }
     if records[0]["subtasks_completed"] is not None:  # kitchen and maze count subtasks; fetch does not

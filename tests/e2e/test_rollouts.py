@@ -132,3 +132,24 @@ def test_rollout_termination_threshold_overrides_the_checkpoints(checkpoint, tmp
     with pytest.raises(SystemExit, match="--termination-threshold must be >= 0"):
         casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"),
                        "--termination-threshold", "-1"])
+
+
+def test_rollout_perturbation_reaches_the_env(checkpoint, tmp_path, monkeypatch):
+    """--action-noise / --push-prob perturb the env as the benchmark's --perturb does (every applied action goes
+    through the env's `perturb` with those settings), and the summary records them."""
+    from lerobot_casil.bench.envs import base
+
+    seen, perturb = [], base.BenchmarkEnv.perturb
+
+    def recording(self, action, pushed_dims):
+        seen.append((self.action_noise, self.push_prob))
+        return perturb(self, action, pushed_dims)
+
+    monkeypatch.setattr(base.BenchmarkEnv, "perturb", recording)
+    path, _ = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "1", "--out", str(tmp_path / "pushed"),
+                   "--no-video", "--episode-length", "30", "--push-prob", "1", "--action-noise", "0.5"])
+    assert len(seen) == 30 and set(seen) == {(0.5, 1.0)}
+    assert json.loads((tmp_path / "pushed" / "summary.json").read_text())["push_prob"] == 1.0
+    with pytest.raises(ValueError, match="push_prob"):
+        casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"), "--push-prob", "2"])
