@@ -71,9 +71,10 @@ class CasILConfig(CommonPolicyConfig):
             ends it too early.
         termination_fraction: The part of the threshold that scales with the skill: a skill also ends when
             the predicted steps left fall below this fraction of its predicted length (steps run so far +
-            steps left). The steps-left head is a regression in log(1 + steps), so its error near the end
-            of a skill grows with the skill's length; a fixed threshold in steps that ends short skills on
-            time leaves long ones running past their end. 0: the fixed threshold alone.
+            steps left). For data where the steps-left head, a regression in log(1 + steps), stays further
+            above 0 at the end of long skills than of short ones. 0 (default): the fixed threshold alone,
+            which `termination_overshoot` makes fit both short and long skills on the envs measured
+            (docs/results/skills.md).
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
