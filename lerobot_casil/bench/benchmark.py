@@ -53,6 +53,10 @@ METHODS = {
     # aligner's. It separates what the alignment costs from what the rest of CasIL does.
     "casil_oracle": ("CasIL, oracle skill labels (upper bound)",
                      ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
+    # CasIL whose steps-left head reads only the current state and skill, not the skill's steps so far
+    # (`termination_input="state"`), so a skill whose progress is undone does not end on the clock.
+    "casil_state_end": ("CasIL, skill end read from the state",
+                        ["--config_path=configs/policy/casil.json", "--policy.termination_input=state"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead

@@ -48,3 +48,41 @@ def test_the_safety_net_and_the_last_skill():
 def test_bad_termination_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         CasILConfig(**{field: value})
+
+
+def _skill_policy(termination_input: str):
+    from lerobot_casil.policies.casil.skill_policy import SkillPolicy
+
+    cfg = CasILConfig(text_encoder="hashing", termination_input=termination_input, dropout=0.0,
+                      task_priors={"t": ["a", "b"]})
+    cfg.text_feature_dim = 16
+    torch.manual_seed(0)
+    return SkillPolicy(cfg, action_dim=3).eval(), cfg
+
+
+@pytest.mark.parametrize("termination_input", ["history", "state"])
+def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(termination_input):
+    """With termination_input="state" the steps-left estimate at the current step depends on the skill and the
+    current observation only: neither the earlier steps of the skill nor the in-skill step count moves it (the
+    history-read head, the default, depends on both: the test fails if the "state" head reads the transformer)."""
+    policy, cfg = _skill_policy(termination_input)
+    d, w = cfg.dim_model, cfg.history_length
+    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
+    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
+    steps = torch.arange(w)[None]
+    other_past = tokens.clone()
+    other_past[:, :-1] = torch.randn(1, w - 1, d)
+    with torch.no_grad():
+        actions, left = policy.act(first, tokens, valid, steps)
+        past_actions, left_past = policy.act(first, other_past, valid, steps)
+        _, left_later = policy.act(first, tokens, valid, steps + 40)
+        _, left_other_skill = policy.act(policy.condition(torch.randn(1, d), torch.randn(1, 16)), tokens, valid, steps)
+    assert not torch.allclose(actions[:, -1], past_actions[:, -1])  # the action head reads the history either way
+    assert not torch.allclose(left[:, -1], left_other_skill[:, -1])  # and every head reads the skill
+    ignores_past = torch.allclose(left[:, -1], left_past[:, -1]) and torch.allclose(left[:, -1], left_later[:, -1])
+    assert ignores_past == (termination_input == "state")
+
+
+def test_termination_input_is_validated():
+    with pytest.raises(ValueError, match="termination_input"):
+        CasILConfig(text_encoder="hashing", termination_input="clock")

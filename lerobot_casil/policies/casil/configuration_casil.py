@@ -9,6 +9,9 @@ from lerobot_casil.priors import skill_index
 from lerobot_casil.text import MINILM_ID
 
 
+TERMINATION_INPUTS = ("history", "state")
+
+
 @register_policy_type("casil")
 @dataclass
 class CasILConfig(CommonPolicyConfig):
@@ -65,6 +68,12 @@ class CasILConfig(CommonPolicyConfig):
             learned "chain unknown" query, every prior slot's status unknown: not the same input as "nothing
             run yet"), so it also learns to recognise the skill from the observations and the goal.
         gumbel_temperature: Temperature of the straight-through Gumbel-softmax (w/o-cognition mode).
+        termination_input: What the low level's steps-left head reads. "history" (default): the causal
+            transformer's output at the current step, which sees the skill's steps so far and their in-skill
+            positions, so it can predict the end by counting steps. "state": only the skill (option and goal)
+            and the current observation, through a small MLP, so the estimate must come from how far the state
+            is from the skill's end state and rises again if something undoes the skill's progress. The
+            action head reads the history either way.
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
@@ -110,6 +119,7 @@ class CasILConfig(CommonPolicyConfig):
     cognition_weight: float = 1.0
     termination_weight: float = 0.1
     termination_overshoot: int = 8
+    termination_input: str = "history"
     chain_dropout: float = 0.2
     gumbel_temperature: float = 1.0
 
@@ -129,6 +139,8 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
         if self.termination_overshoot < 0:
             raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
+        if self.termination_input not in TERMINATION_INPUTS:
+            raise ValueError(f"termination_input must be one of {TERMINATION_INPUTS}, got {self.termination_input!r}")
         if self.termination_threshold < 0:
             raise ValueError(f"termination_threshold must be >= 0 (steps), got {self.termination_threshold}")
         if not 0.0 <= self.termination_fraction < 1.0:

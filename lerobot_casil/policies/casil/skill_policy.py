@@ -5,6 +5,9 @@
           └─────── causal transformer (Decision-Transformer style) ───────┘
                         │          │             │
                    action, steps left (log(1 + remaining)) at every step
+
+With `termination_input="state"` the steps-left head skips the transformer: it reads [option + goal] and the
+current step's observation token alone, so it cannot count the skill's steps and has to judge from the state.
 """
 
 from torch import Tensor, nn
@@ -26,7 +29,11 @@ class SkillPolicy(nn.Module):
             window=config.history_length, max_steps=config.max_skill_steps,
         )
         self.action_head = nn.Linear(d, action_dim)
-        self.remaining_head = nn.Linear(d, 1)
+        self.remaining_from_state = config.termination_input == "state"
+        if self.remaining_from_state:
+            self.remaining_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 1))
+        else:
+            self.remaining_head = nn.Linear(d, 1)
 
     def condition(self, option: Tensor, goal_text: Tensor) -> Tensor:
         """The first token: option (B, d) plus the projected goal text (B, Dt). Fixed for a whole skill."""
@@ -35,7 +42,9 @@ class SkillPolicy(nn.Module):
     def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor) -> tuple[Tensor, Tensor]:
         """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W)."""
         h = self.body(first, obs_tokens, obs_valid, obs_steps)
-        return self.action_head(h), self.remaining_head(h).squeeze(-1)
+        # "state": each step's own observation token plus the skill's conditioning token, no attention.
+        head_input = first[:, None] + obs_tokens if self.remaining_from_state else h
+        return self.action_head(h), self.remaining_head(head_input).squeeze(-1)
 
     def forward(
         self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor
