@@ -1,12 +1,15 @@
-"""How CasIL's skills end, across skill lengths: `termination_fraction` swept on one checkpoint per env.
+"""How CasIL's skills end: run-time ending rules compared on one checkpoint per env.
 
     .venv/bin/python benchmarks/termination_report.py                        # fetch (perturbed), kitchen, maze
     .venv/bin/python benchmarks/termination_report.py --envs fetch --variants fraction=0 fraction=0.1 --eval-episodes 20
+    .venv/bin/python benchmarks/termination_report.py --method casil_state_end --variants fraction=0 recognise
 
 Per env: one CasIL benchmark cell (`benchmarks/benchmark.py --methods casil --keep-checkpoints`, 50 demos; fetch
 evaluated under the benchmark's perturbation, where unperturbed success saturates), then `lerobot-eval` of its
 checkpoint once per variant (`fraction=F`: `--policy.termination_fraction=F`; `threshold=T`:
-`--policy.termination_threshold=T` with no fraction), on the same evaluation seeds, so the comparison is paired.
+`--policy.termination_threshold=T` with no fraction; `recognise`: `--policy.recognise_on_overrun=true`), on the
+same evaluation seeds, so the comparison is paired. `--method` picks the benchmark method whose checkpoint is
+evaluated (`casil`, or `casil_state_end`, whose steps-left head reads the state).
 Which envs choose the default and which only test it is the caller's split (`--tuning-envs`): the table marks
 them. Every evaluation is cached under `--work`, so an interrupted report resumes.
 Writes `<out>/results.json` and `<out>/results.md`.
@@ -28,14 +31,14 @@ PERTURBED = {"fetch"}  # unperturbed fetch is saturated by BC
 
 def checkpoint(env: str, args) -> Path:
     """The env's CasIL cell (trained once, cached by the benchmark), and its kept checkpoint."""
-    cell_args = ["--methods", "casil", "--envs", env, "--demos", str(args.demos), "--seeds", "1",
+    cell_args = ["--methods", args.method, "--envs", env, "--demos", str(args.demos), "--seeds", "1",
                  "--steps", str(args.steps[env]), "--eval-episodes", str(args.eval_episodes), "--eval-seed",
                  str(args.eval_seed), "--keep-checkpoints", "--work", str(args.work),
                  "--out", str(args.work / "cells_out" / env), *(["--perturb"] if env in PERTURBED else [])]  # fmt: skip
     benchmark(cell_args)
     ns = argparse.Namespace(steps=args.steps[env], eval_episodes=args.eval_episodes, observations="state",
                             perturb=env in PERTURBED, image_size=None, option_gail_env_steps=0)
-    ckpt = args.work / "runs" / cell_name("casil", env, args.demos, 1000, ns) / "checkpoints/last/pretrained_model"
+    ckpt = args.work / "runs" / cell_name(args.method, env, args.demos, 1000, ns) / "checkpoints/last/pretrained_model"
     if not (ckpt / "config.json").is_file():
         raise SystemExit(f"termination_report: {ckpt} is missing: the cell in {args.work / 'cells'} was made "
                          "without --keep-checkpoints; delete that cell file to retrain it.")
@@ -43,17 +46,21 @@ def checkpoint(env: str, args) -> Path:
 
 
 def overrides(variant: str) -> list[str]:
-    """`fraction=F` or `threshold=T` as lerobot-eval policy options."""
+    """`fraction=F`, `threshold=T` or `recognise` as lerobot-eval policy options."""
+    if variant == "recognise":
+        return ["--policy.recognise_on_overrun=true"]
     kind, _, value = variant.partition("=")
     if kind == "fraction":
         return [f"--policy.termination_fraction={float(value)}"]
     if kind == "threshold":
         return [f"--policy.termination_threshold={float(value)}", "--policy.termination_fraction=0"]
-    raise SystemExit(f"termination_report: variant {variant!r} is neither fraction=F nor threshold=T")
+    raise SystemExit(f"termination_report: variant {variant!r} is none of fraction=F, threshold=T, recognise")
 
 
 def scored(env: str, variant: str, ckpt: Path, args) -> dict:
     name = f"{env}__{variant.replace('=', '')}"
+    if args.method != "casil":
+        name = f"{args.method}__{name}"
     path = args.work / "termination" / f"{name}.json"
     if path.is_file():
         return json.loads(path.read_text())
@@ -69,11 +76,11 @@ def scored(env: str, variant: str, ckpt: Path, args) -> dict:
 
 def markdown(rows: list[dict], args) -> str:
     lines = [
-        "# Ending a skill: `termination_fraction` on one checkpoint per env",
+        "# Ending a skill: run-time ending rules on one checkpoint per env",
         "",
         f"Command: `{' '.join(['.venv/bin/python', 'benchmarks/termination_report.py', *sys.argv[1:]])}`",
         "",
-        f"CasIL, {args.demos} demos, 1 training seed, {args.eval_episodes} evaluation episodes (seeds "
+        f"{args.method}, {args.demos} demos, 1 training seed, {args.eval_episodes} evaluation episodes (seeds "
         f"{args.eval_seed}+), steps {args.steps}; fetch under the benchmark's perturbation {EVAL_PERTURBATION}. "
         "Kitchen and maze: success (mean subtasks of 4); fetch: success.",
         "",
@@ -98,7 +105,10 @@ def main(argv=None):
                    help="envs the default is chosen on (the rest are reported as test envs)")
     p.add_argument("--variants", nargs="+", default=["fraction=0", "fraction=0.05", "fraction=0.1", "fraction=0.2",
                                                       "threshold=3"],
-                   help="fraction=F (termination_fraction F, threshold 0.5) or threshold=T (fraction 0)")
+                   help="fraction=F (termination_fraction F, threshold 0.5), threshold=T (fraction 0) or recognise "
+                        "(recognise_on_overrun)")
+    p.add_argument("--method", default="casil", choices=["casil", "casil_state_end"],
+                   help="the benchmark method whose checkpoint is evaluated")
     p.add_argument("--demos", type=int, default=50)
     p.add_argument("--steps", nargs="+", default=["fetch=1500", "kitchen=3000", "maze=1500"],
                    help="training steps per env, as env=steps")

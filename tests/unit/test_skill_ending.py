@@ -86,3 +86,36 @@ def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(te
 def test_termination_input_is_validated():
     with pytest.raises(ValueError, match="termination_input"):
         CasILConfig(text_encoder="hashing", termination_input="clock")
+
+
+def test_an_overrun_ends_even_the_last_skill_only_when_recognising_and_reopen_marks_later_slots_to_do():
+    last = state([57], slots_left=False)
+    last.duration[:] = 20.0  # 57 steps run: past 2 x 20
+    assert last.skill_ended(torch.tensor([5.0]), 0.5, 0.0, 2.0).tolist() == [False]
+    assert last.skill_ended(torch.tensor([5.0]), 0.5, 0.0, 2.0, recognise_on_overrun=True).tolist() == [True]
+    assert last.overran.tolist() == [True]
+    on_time = state([10])
+    assert on_time.skill_ended(torch.tensor([0.2]), 0.5, 0.0, 2.0, recognise_on_overrun=True).tolist() == [True]
+    assert on_time.overran.tolist() == [False]  # ended by the steps-left head: the chain goes on as usual
+    last.reopen(torch.tensor([0]), torch.tensor([1]), torch.ones(1, 3, dtype=torch.bool))
+    assert last.status[0].tolist() == [DONE, 0, 0]  # slot 1 and the ones after it are to do again
+
+
+@pytest.mark.parametrize("recognise", [False, True])
+def test_after_an_overrun_the_generator_decides_with_the_chain_hidden(fetch_dataset, recognise):
+    from support.policies import make_casil, rollout
+
+    # A safety net of 1 % of the predicted duration: every skill overruns after its first step.
+    policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=0.01,
+                              recognise_on_overrun=recognise)
+    seen, decide = [], policy._cognition
+
+    def spy(*args):
+        seen.append(args[7].tolist())  # chain_known
+        return decide(*args)
+
+    policy._cognition = spy
+    rollout(policy, meta.stats, steps=8)
+    known = [k for call in seen for k in call]
+    assert known[0] is True  # the first decision of an episode reads the (empty) chain
+    assert (False in known) == recognise

@@ -435,11 +435,19 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         if bool(new.any()):  # the envs whose skill ended: the generator (or a command) picks the next one
             idx = new.nonzero().squeeze(1)
             task = st.task[idx]
+            # After an overrun (with recognise_on_overrun) the chain is hidden: recognise the skill from the state.
+            # (A commanded next skill wins: no recognising, nothing reopened.)
+            lost = torch.zeros_like(idx, dtype=torch.bool)
+            if cfg.recognise_on_overrun:
+                lost = st.overran[idx] & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
             logits, log_duration = self._cognition(
                 task, st.history[idx], valid[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
-                torch.ones_like(idx, dtype=torch.bool), option_emb,
+                ~lost, option_emb,
             )
-            chosen = st.pop_commanded(idx.tolist(), self.task_option_ids[task, logits.argmax(-1)])
+            slot = logits.argmax(-1)
+            if bool(lost.any()):
+                st.reopen(idx[lost], slot[lost], self.task_option_valid[task[lost]])
+            chosen = st.pop_commanded(idx.tolist(), self.task_option_ids[task, slot])
             st.option[idx] = chosen
             st.first[idx] = self.low_level.condition(option_emb[chosen], self.goal_text_emb[task])
             st.duration[idx] = torch.expm1(log_duration).clamp(min=1.0)
@@ -450,7 +458,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
-                                       cfg.max_duration_factor)
+                                       cfg.max_duration_factor, cfg.recognise_on_overrun)
         if commit:
             self._state = st
         return actions[:, -1:]
