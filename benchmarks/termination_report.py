@@ -7,7 +7,7 @@
 Per env: one CasIL benchmark cell (`benchmarks/benchmark.py --methods casil --keep-checkpoints`, 50 demos; fetch
 evaluated under the benchmark's perturbation, where unperturbed success saturates), then `lerobot-eval` of its
 checkpoint once per variant (`fraction=F`: `--policy.termination_fraction=F`; `threshold=T`:
-`--policy.termination_threshold=T` with no fraction; `recognise`: `--policy.recognise_on_overrun=true`), on the
+`--policy.termination_threshold=T` with no fraction; `recognise`: `--policy.recognise_when_lost=true`), on the
 same evaluation seeds, so the comparison is paired. `--method` picks the benchmark method whose checkpoint is
 evaluated (`casil`, or `casil_state_end`, whose steps-left head reads the state).
 Which envs choose the default and which only test it is the caller's split (`--tuning-envs`): the table marks
@@ -48,7 +48,7 @@ def checkpoint(env: str, args) -> Path:
 def overrides(variant: str) -> list[str]:
     """`fraction=F`, `threshold=T` or `recognise` as lerobot-eval policy options."""
     if variant == "recognise":
-        return ["--policy.recognise_on_overrun=true"]
+        return ["--policy.recognise_when_lost=true"]
     kind, _, value = variant.partition("=")
     if kind == "fraction":
         return [f"--policy.termination_fraction={float(value)}"]
@@ -106,7 +106,7 @@ def main(argv=None):
     p.add_argument("--variants", nargs="+", default=["fraction=0", "fraction=0.05", "fraction=0.1", "fraction=0.2",
                                                       "threshold=3"],
                    help="fraction=F (termination_fraction F, threshold 0.5), threshold=T (fraction 0) or recognise "
-                        "(recognise_on_overrun)")
+                        "(recognise_when_lost)")
     p.add_argument("--method", default="casil", choices=["casil", "casil_state_end"],
                    help="the benchmark method whose checkpoint is evaluated")
     p.add_argument("--demos", type=int, default=50)

@@ -88,26 +88,30 @@ def test_termination_input_is_validated():
         CasILConfig(text_encoder="hashing", termination_input="clock")
 
 
-def test_an_overrun_ends_even_the_last_skill_only_when_recognising_and_reopen_marks_later_slots_to_do():
+def test_when_lost_even_the_last_skill_ends_and_reopen_marks_later_slots_to_do():
     last = state([57], slots_left=False)
     last.duration[:] = 20.0  # 57 steps run: past 2 x 20
     assert last.skill_ended(torch.tensor([5.0]), 0.5, 0.0, 2.0).tolist() == [False]
-    assert last.skill_ended(torch.tensor([5.0]), 0.5, 0.0, 2.0, recognise_on_overrun=True).tolist() == [True]
-    assert last.overran.tolist() == [True]
-    on_time = state([10])
-    assert on_time.skill_ended(torch.tensor([0.2]), 0.5, 0.0, 2.0, recognise_on_overrun=True).tolist() == [True]
-    assert on_time.overran.tolist() == [False]  # ended by the steps-left head: the chain goes on as usual
+    assert last.skill_ended(torch.tensor([5.0]), 0.5, 0.0, 2.0, recognise_when_lost=True).tolist() == [True]
+    assert last.lost.tolist() == [True]  # overran
+    done_last = state([10], slots_left=False)
+    assert done_last.skill_ended(torch.tensor([0.2]), 0.5, 0.0, 2.0).tolist() == [False]
+    assert done_last.skill_ended(torch.tensor([0.2]), 0.5, 0.0, 2.0, recognise_when_lost=True).tolist() == [True]
+    assert done_last.lost.tolist() == [True]  # the chain is over, the episode is not
+    on_time = state([10, 10])
+    ended = on_time.skill_ended(torch.tensor([0.2, 5.0]), 0.5, 0.0, 2.0, recognise_when_lost=True).tolist()
+    assert ended == [True, False] and on_time.lost.tolist() == [False, False]  # the chain goes on as usual
     last.reopen(torch.tensor([0]), torch.tensor([1]), torch.ones(1, 3, dtype=torch.bool))
     assert last.status[0].tolist() == [DONE, 0, 0]  # slot 1 and the ones after it are to do again
 
 
 @pytest.mark.parametrize("recognise", [False, True])
-def test_after_an_overrun_the_generator_decides_with_the_chain_hidden(fetch_dataset, recognise):
+def test_when_lost_the_generator_decides_with_the_chain_hidden(fetch_dataset, recognise):
     from support.policies import make_casil, rollout
 
     # A safety net of 1 % of the predicted duration: every skill overruns after its first step.
     policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=0.01,
-                              recognise_on_overrun=recognise)
+                              recognise_when_lost=recognise)
     seen, decide = [], policy._cognition
 
     def spy(*args):

@@ -86,11 +86,12 @@ class CasILConfig(CommonPolicyConfig):
             (docs/results/skills.md).
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
-        recognise_on_overrun: When a skill runs into that safety net, even the last one, the generator picks the
-            next skill from the current observations and the goal alone (the option chain hidden, as
-            `chain_dropout` trains it to), and that slot of the prior and every later one are to do again: a
-            skill that overran did not leave the state the chain assumes (e.g. a push undid a grasp). False
-            (default): the chain goes on, and the last skill runs until the episode ends.
+        recognise_when_lost: When a skill runs into that safety net, or the last skill of the chain is over
+            (the low level predicts it done) while the episode goes on, the generator picks the next skill from
+            the current observations and the goal alone (the option chain hidden, as `chain_dropout` trains it
+            to), and that slot of the prior and every later one are to do again: the state is not the one the
+            chain assumes (e.g. a push undid a grasp). False (default): the chain goes on, and the last skill
+            runs until the episode ends.
         skill_order: Run-time steering: skills (texts of the task's priors, or their 0-based indices) to run in
             this order in every episode, replacing the cognition generator's choices; the low level still
             decides when each one ends. Empty (default): the generator decides. From the command line:
@@ -132,7 +133,7 @@ class CasILConfig(CommonPolicyConfig):
     termination_threshold: float = 0.5
     termination_fraction: float = 0.0
     max_duration_factor: float = 2.0
-    recognise_on_overrun: bool = False
+    recognise_when_lost: bool = False
     skill_order: list[str] = field(default_factory=list)
 
     def __post_init__(self):

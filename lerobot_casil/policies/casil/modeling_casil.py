@@ -435,11 +435,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         if bool(new.any()):  # the envs whose skill ended: the generator (or a command) picks the next one
             idx = new.nonzero().squeeze(1)
             task = st.task[idx]
-            # After an overrun (with recognise_on_overrun) the chain is hidden: recognise the skill from the state.
-            # (A commanded next skill wins: no recognising, nothing reopened.)
-            lost = torch.zeros_like(idx, dtype=torch.bool)
-            if cfg.recognise_on_overrun:
-                lost = st.overran[idx] & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
+            # Lost (with recognise_when_lost): the chain is hidden, the skill is recognised from the state. A
+            # commanded next skill wins: no recognising, nothing reopened.
+            lost = st.lost[idx] & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
             logits, log_duration = self._cognition(
                 task, st.history[idx], valid[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
                 ~lost, option_emb,
@@ -458,7 +456,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
-                                       cfg.max_duration_factor, cfg.recognise_on_overrun)
+                                       cfg.max_duration_factor, cfg.recognise_when_lost)
         if commit:
             self._state = st
         return actions[:, -1:]

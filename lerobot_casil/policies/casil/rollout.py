@@ -4,11 +4,11 @@ At each step every env of the batch either continues its active skill (the low l
 history) or, when the skill has ended, asks the cognition generator (or a commanded skill) for the next one.
 A skill ends when the low level predicts fewer steps left than `termination_threshold` or than
 `termination_fraction` of the skill's predicted length (steps run + steps left), whichever is more, or when it
-has run `max_duration_factor` times the duration the generator predicted for it. With `recognise_on_overrun`
-such an overrun also ends the last skill, and the generator then picks the next skill from the observations and
-the goal alone (the chain hidden): a skill that overran did not leave the state the chain assumes. The slot it
-picks and every later slot of the prior are to do again (`reopen`), so a skill whose effect was undone, and the
-ones after it, are run again.
+has run `max_duration_factor` times the duration the generator predicted for it. With `recognise_when_lost`,
+a skill that overran, and the last skill of the chain once the low level says it is over while the episode goes
+on, hand the next choice to the generator with the chain hidden: it picks the skill from the observations and the
+goal alone, since the state is not the one the chain assumes. The slot it picks and every later slot of the prior
+are to do again (`reopen`), so a skill whose effect was undone, and the ones after it, are run again.
 """
 
 from dataclasses import dataclass
@@ -49,7 +49,7 @@ class RolloutState:
     commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
     first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
-    overran: Tensor  # (B,) bool: the skill that just ended ran past the duration safety net
+    lost: Tensor  # (B,) bool: the skill just ended without the chain to go on (`skill_ended`)
 
     @classmethod
     def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, slot_valid: Tensor,
@@ -72,7 +72,7 @@ class RolloutState:
             commanded=commanded,
             first=torch.zeros(b, dim, device=dev),
             slot_age=torch.arange(window - 1, -1, -1, device=dev),
-            overran=torch.zeros(b, dtype=torch.bool, device=dev),
+            lost=torch.zeros(b, dtype=torch.bool, device=dev),
         )
 
     def apply(self, command: SkillCommand, resolve) -> None:
@@ -105,18 +105,23 @@ class RolloutState:
         self.status[rows] = mark_run(self.status[rows], slot_options, slot_valid, chosen, ran)
 
     def skill_ended(self, remaining: Tensor, threshold: float, fraction: float, max_duration_factor: float,
-                    recognise_on_overrun: bool = False) -> Tensor:
+                    recognise_when_lost: bool = False) -> Tensor:
         """(B,) bool: the active skill is over and another one follows (a slot of the prior still to do, or a
-        commanded skill; or, with `recognise_on_overrun`, the skill overran, whatever is left). `remaining` (B,):
-        the low level's predicted steps left, after `elapsed` steps run. Sets `overran` for the next decision."""
+        commanded skill). With `recognise_when_lost` also when the skill overran, or when it is the last one
+        and the low level says it is over; `lost` then marks these for the next decision. `remaining` (B,):
+        the low level's predicted steps left, after `elapsed` steps run."""
         has_next = (self.status == TO_DO).any(1)
         if any(self.commanded):  # commanded skills may go beyond the prior's K
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
         limit = torch.clamp(fraction * (self.elapsed + remaining), min=threshold)
+        over = remaining < limit
         overran = self.elapsed >= max_duration_factor * self.duration
-        ended = has_next & ((remaining < limit) | overran)
-        self.overran = overran & (ended | recognise_on_overrun)
-        return ended | self.overran if recognise_on_overrun else ended
+        ended = has_next & (over | overran)
+        if not recognise_when_lost:
+            self.lost = torch.zeros_like(ended)
+            return ended
+        self.lost = overran | (over & ~has_next)
+        return ended | self.lost
 
     def reopen(self, rows: Tensor, slots: Tensor, slot_valid: Tensor) -> None:
         """Mark slot `slots[j]` of row `rows[j]`'s prior and every later valid slot to do again (`slot_valid`:
