@@ -26,6 +26,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--termination-threshold", type=float, default=None,
                    help="end a skill when the low level predicts fewer steps left than this (default: the "
                         "checkpoint's termination_threshold)")
+    p.add_argument("--recognise-when-lost", action="store_true",
+                   help="set the checkpoint's recognise_when_lost (re-recognise the skill from the state when the "
+                        "chain is used up or a skill overran)")
     p.add_argument("--action-noise", type=float, default=0.0,
                    help="std of Gaussian noise added to every action (the benchmark's --perturb uses 0.1)")
     p.add_argument("--push-prob", type=float, default=0.0,
@@ -49,6 +52,8 @@ def main(argv: list[str] | None = None) -> None:
     policy.eval()
     if args.termination_threshold is not None:
         policy.config.termination_threshold = args.termination_threshold
+    if args.recognise_when_lost:
+        policy.config.recognise_when_lost = True
     image_keys = list(policy.config.image_features)
     sees_objects = policy.config.env_state_feature is not None  # else: a camera + robot-state-only policy
     env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
@@ -93,6 +98,7 @@ def main(argv: list[str] | None = None) -> None:
         "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "termination_threshold": policy.config.termination_threshold,
+        "recognise_when_lost": policy.config.recognise_when_lost,
         "action_noise": args.action_noise, "push_prob": args.push_prob,
         "success_rate": float(np.mean([r["success"] for r in records])),
     }

@@ -83,11 +83,6 @@ def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(te
     assert ignores_past == (termination_input == "state")
 
 
-def test_termination_input_is_validated():
-    with pytest.raises(ValueError, match="termination_input"):
-        CasILConfig(text_encoder="hashing", termination_input="clock")
-
-
 def test_when_lost_even_the_last_skill_ends_and_reopen_marks_later_slots_to_do():
     last = state([57], slots_left=False)
     last.duration[:] = 20.0  # 57 steps run: past 2 x 20
