@@ -49,7 +49,8 @@ class RolloutState:
     commanded: list[list[int]]  # per env: option ids to run next, in order, instead of the generator's choice
     first: Tensor  # (B, d) the low level's first token (option + goal) of the active skill, set at its start
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
-    lost: Tensor  # (B,) bool: the skill just ended without the chain to go on (`skill_ended`)
+    lost: Tensor  # (B,) bool: the skill just ended by overrunning or with the chain used up (`skill_ended`; only
+    # with recognise_when_lost)
 
     @classmethod
     def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, slot_valid: Tensor,
