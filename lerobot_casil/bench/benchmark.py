@@ -54,7 +54,7 @@ METHODS = {
     "casil_oracle": ("CasIL, oracle skill labels (upper bound)",
                      ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
     # CasIL whose steps-left head reads only the current state and skill, not the skill's steps so far
-    # (`termination_input="state"`), so a skill whose progress is undone does not end on the clock.
+    # (`termination_input="state"`): the ablation of what the skill ending reads.
     "casil_state_end": ("CasIL, skill end read from the state",
                         ["--config_path=configs/policy/casil.json", "--policy.termination_input=state"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),

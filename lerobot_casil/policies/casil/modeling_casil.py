@@ -437,7 +437,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             task = st.task[idx]
             # Lost (with recognise_when_lost): the chain is hidden, the skill is recognised from the state. A
             # commanded next skill wins: no recognising, nothing reopened.
-            lost = st.lost[idx] & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
+            lost = st.lost[idx]
+            if bool(lost.any()):
+                lost = lost & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
             logits, log_duration = self._cognition(
                 task, st.history[idx], valid[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
                 ~lost, option_emb,

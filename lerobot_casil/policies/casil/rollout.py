@@ -119,7 +119,7 @@ class RolloutState:
         overran = self.elapsed >= max_duration_factor * self.duration
         ended = has_next & (over | overran)
         if not recognise_when_lost:
-            self.lost = torch.zeros_like(ended)
+            self.lost.zero_()  # (in place: this runs at every step)
             return ended
         self.lost = overran | (over & ~has_next)
         return ended | self.lost
