@@ -23,11 +23,13 @@ seed, steps and evaluation episodes) and is skipped on the next run (delete it t
 and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
-phases: an upper bound that shows what alignment costs), bc, hbc, act and diffusion (LeRobot's,
+phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
+casil_window_clock and casil_skill_pos (one CasIL setting each, see METHODS), bc, bc_small, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
 from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
-by lerobot-eval: its cell keeps the success-vs-env-steps curve). The Humanoid tasks are not run.
+by lerobot-eval: its cell keeps the success-vs-env-steps curve; an interrupted option_gail cell keeps its H-BC
+start and the scores of its checkpoints, and resumes the online run). The Humanoid tasks are not run.
 """
 
 from __future__ import annotations
@@ -57,6 +59,17 @@ METHODS = {
     # (`termination_input="state"`): the ablation of what the skill ending reads.
     "casil_state_end": ("CasIL, skill end read from the state",
                         ["--config_path=configs/policy/casil.json", "--policy.termination_input=state"]),
+    # The low level's step positions: window slots (`step_positions="window"`, the default since it was
+    # measured; named so that cells made before that stay apart) or in-skill step indices (the earlier default).
+    "casil_window_pos": ("CasIL, window positions in the low level",
+                         ["--config_path=configs/policy/casil.json", "--policy.step_positions=window",
+                          "--policy.termination_clock=false"]),
+    # ... and the skill's clock given to the steps-left head alone (`termination_clock`).
+    "casil_window_clock": ("CasIL, window positions, clock in the steps-left head",
+                           ["--config_path=configs/policy/casil.json", "--policy.step_positions=window",
+                            "--policy.termination_clock=true"]),
+    "casil_skill_pos": ("CasIL, in-skill positions in the low level",
+                        ["--config_path=configs/policy/casil.json", "--policy.step_positions=skill"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead
@@ -71,6 +84,7 @@ METHODS = {
     "diffusion_default": ("Diffusion Policy (LeRobot defaults)", ["--config_path=configs/policy/diffusion_default.json"]),
 }
 NOT_RUN: list[str] = []
+TRAINED = "trained.json"  # in a cell's run folder once its lerobot-train run has finished: time and resources
 ENVS = ("kitchen", "fetch", "maze")
 SUBTASK_ENVS = ("kitchen", "maze")
 PRESETS = {
@@ -130,23 +144,33 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         return json.loads(cell_path.read_text())
     data = oracle_dataset(env, demos, args) if method == "casil_oracle" else dataset(env, demos, args)
     run_dir = args.work / "runs" / name
-    shutil.rmtree(run_dir, ignore_errors=True)
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / "checkpoints/last/pretrained_model"
     logs = args.work / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    log(f"{name}: training {args.steps} steps")
-    t0 = time.perf_counter()
-    train_stats = {}
-    train_log = run_cli(
-        [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
-         f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
-         f"--save_freq={args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS],
-        logs / f"{name}.train.log",
-        "benchmark",
-        stats=train_stats,
-    )
-    train_s = time.perf_counter() - t0
-    ckpt = run_dir / "checkpoints/last/pretrained_model"
+    trained = run_dir / TRAINED
+    if method == "option_gail" and trained.is_file() and (ckpt / "config.json").is_file():
+        # An interrupted Option-GAIL cell keeps its H-BC start and resumes the online run from its checkpoint.
+        log(f"{name}: H-BC start already trained, Option-GAIL resumes")
+        train_s, train_stats = (lambda r: (r["train_s"], r["stats"]))(json.loads(trained.read_text()))
+        train_log = (logs / f"{name}.train.log").read_text()
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        for stale in (args.work / "evals").glob(f"{name}__*"):  # scores of an earlier run's checkpoints
+            shutil.rmtree(stale, ignore_errors=True)
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        log(f"{name}: training {args.steps} steps")
+        t0 = time.perf_counter()
+        train_stats = {}
+        train_log = run_cli(
+            [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
+             f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
+             f"--save_freq={args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS],
+            logs / f"{name}.train.log",
+            "benchmark",
+            stats=train_stats,
+        )
+        train_s = time.perf_counter() - t0
+        trained.write_text(json.dumps({"train_s": train_s, "stats": train_stats}))
     online = option_gail(ckpt, env, name, args) if method == "option_gail" else {}
     ckpt = Path(online.get("checkpoint", ckpt))
     log(f"{name}: evaluating {args.eval_episodes} episodes")
@@ -161,7 +185,8 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None,
         "eval_episodes": overall["n_episodes"], "train_s": train_s, "eval_s": time.perf_counter() - t0,
         "observations": args.observations, "image_size": camera_size(args), "perturbed": args.perturb,
-        "train_peak_rss_mb": train_stats["peak_rss_mb"], **training_rates(train_log),
+        **({"train_peak_rss_mb": train_stats["peak_rss_mb"]} if "peak_rss_mb" in train_stats else {}),
+        **training_rates(train_log),
         **{k: v for k, v in online.items() if k != "checkpoint"},
     }
     if not args.keep_checkpoints:
@@ -195,8 +220,12 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
     starts = [(0, start)] + [(int(p.name), p / "pretrained_model")  # the H-BC start, then every checkpoint
                              for p in sorted((out / "checkpoints").iterdir()) if p.name.isdigit()]  # fmt: skip
     for steps, ckpt in starts:
-        overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, args.work / "evals" / f"{name}__{steps:09d}",
-                           "benchmark", eval_env_args(camera_size(args), args.perturb))  # fmt: skip
+        scored = args.work / "evals" / f"{name}__{steps:09d}"
+        if (scored / "eval_info.json").is_file():  # a checkpoint never changes once written: keep its score
+            overall = json.loads((scored / "eval_info.json").read_text())["overall"]
+        else:
+            overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, scored, "benchmark",
+                               eval_env_args(camera_size(args), args.perturb))  # fmt: skip
         curve.append({"env_steps": steps, "success": overall["pc_success"] / 100.0})
     progress = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
     return {"checkpoint": str(out / "checkpoints" / "last" / "pretrained_model"), "overall": overall,

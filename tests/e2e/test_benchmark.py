@@ -41,10 +41,11 @@ def test_camera_cell_trains_evaluates_on_the_recorded_observations_writes_tables
     assert json.loads((tmp_path / "out" / "results.json").read_text())["rows"] == result["rows"]
 
 
-def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run_resumes(tmp_path):
+def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run_resumes(tmp_path, monkeypatch):
     """The option_gail cell: lerobot-train of H-BC, casil-option-gail in the evaluation env (the demos: the
     dataset of the checkpoint's train_config.json), lerobot-eval of the start and of every checkpoint. Then
-    casil-option-gail --resume on that run continues its env-step count and its progress log."""
+    casil-option-gail --resume on that run continues its env-step count and its progress log, and the cell, rerun
+    after an interruption, resumes that run instead of training again."""
     work = tmp_path / "work"
     args = ["--methods", "option_gail", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2",
             "--eval-episodes", "2", "--option-gail-env-steps", "100", "--keep-checkpoints", "--work", str(work),
@@ -73,3 +74,26 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
     lines = [json.loads(line) for line in (out_dir / "progress.jsonl").read_text().splitlines()]
     assert [x["iteration"] for x in lines] == list(range(1, len(lines) + 1)) and len(lines) > len(first)
     assert lines[-1]["env_steps"] >= done + 100 and lines[-1]["wall_s"] > first[-1]["wall_s"]
+
+    # The cell interrupted after its H-BC training (no cell file; the run folder and the scores are kept): a
+    # rerun trains nothing, resumes Option-GAIL and scores only the checkpoints it has not scored yet.
+    cell.unlink()
+    scored = {p.name for p in (work / "evals").iterdir() if (p / "eval_info.json").is_file()}
+    calls = []
+    real_run_cli = bench.run_cli
+
+    def recording_run_cli(cmd, log, tag, **kw):
+        calls.append([str(c) for c in cmd])
+        return real_run_cli(cmd, log, tag, **kw)
+
+    monkeypatch.setattr(bench, "run_cli", recording_run_cli)
+    bench.main(args)
+    programs = [c[0].rsplit("/", 1)[-1] for c in calls]
+    assert "lerobot-train" not in programs
+    assert [c for c in calls if c[0].endswith("casil-option-gail")][0][-1] == "--resume"
+    new_checkpoints = [p.name for p in (out_dir / "checkpoints").iterdir() if p.name.isdigit()
+                       and f"{name}__{p.name}" not in scored]  # fmt: skip
+    assert programs.count("lerobot-eval") == len(new_checkpoints) >= 1
+    resumed = json.loads(cell.read_text())
+    assert resumed["env_steps"] == lines[-1]["env_steps"] and resumed["train_s"] == result["train_s"]
+    assert [c["env_steps"] for c in resumed["curve"]][:len(result["curve"])] == [c["env_steps"] for c in result["curve"]]

@@ -1,6 +1,9 @@
 """When a skill ends at run time: the steps-left threshold in steps, its part relative to the skill's length
 (`termination_fraction`), the duration safety net, and no ending while nothing is left to do."""
 
+import json
+
+import numpy as np
 import pytest
 import torch
 
@@ -50,11 +53,12 @@ def test_bad_termination_settings_are_refused(field, value):
         CasILConfig(**{field: value})
 
 
-def _skill_policy(termination_input: str):
+def _skill_policy(termination_input: str, step_positions: str = "skill", termination_clock: bool = False):
     from lerobot_casil.policies.casil.skill_policy import SkillPolicy
 
     cfg = CasILConfig(text_encoder="hashing", termination_input=termination_input, dropout=0.0,
-                      task_priors={"t": ["a", "b"]})
+                      task_priors={"t": ["a", "b"]}, step_positions=step_positions,
+                      termination_clock=termination_clock)
     cfg.text_feature_dim = 16
     torch.manual_seed(0)
     return SkillPolicy(cfg, action_dim=3).eval(), cfg
@@ -81,6 +85,26 @@ def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(te
     assert not torch.allclose(left[:, -1], left_other_skill[:, -1])  # and every head reads the skill
     ignores_past = torch.allclose(left[:, -1], left_past[:, -1]) and torch.allclose(left[:, -1], left_later[:, -1])
     assert ignores_past == (termination_input == "state")
+
+
+@pytest.mark.parametrize("step_positions, clock", [("skill", False), ("window", False), ("window", True)])
+def test_window_positions_make_the_actions_independent_of_the_time_in_the_skill(step_positions, clock):
+    """With step_positions="window" the same observations give the same actions whether the skill started 8 or
+    48 steps ago (in-skill positions move them); the observations still matter either way. The steps-left
+    estimate reads the time in the skill with in-skill positions, or with window positions through
+    `termination_clock` only."""
+    policy, cfg = _skill_policy("history", step_positions, clock)
+    d, w = cfg.dim_model, cfg.history_length
+    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
+    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
+    steps = torch.arange(w)[None]
+    with torch.no_grad():
+        actions, left = policy.act(first, tokens, valid, steps)
+        later, left_later = policy.act(first, tokens, valid, steps + 40)
+        other_obs, _ = policy.act(first, torch.randn(1, w, d), valid, steps)
+    assert not torch.allclose(actions[:, -1], other_obs[:, -1])
+    assert torch.allclose(actions, later) == (step_positions == "window")
+    assert torch.allclose(left, left_later) == (step_positions == "window" and not clock)
 
 
 def test_when_lost_even_the_last_skill_ends_and_reopen_marks_later_slots_to_do():
@@ -118,3 +142,23 @@ def test_when_lost_the_generator_decides_with_the_chain_hidden(fetch_dataset, re
     known = [k for call in seen for k in call]
     assert known[0] is True  # the first decision of an episode reads the (empty) chain
     assert (False in known) == recognise
+
+
+def test_a_checkpoint_from_before_window_positions_loads_with_in_skill_positions(fetch_dataset, tmp_path):
+    """Checkpoints written before `step_positions` and `termination_clock` existed (no such fields in
+    config.json) were trained with in-skill positions: they load with those, not the new defaults, and act as
+    before."""
+    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
+    from support.policies import make_casil, rollout
+
+    policy, meta = make_casil(fetch_dataset, history_length=4, step_positions="skill", dropout=0.0)
+    policy.eval()
+    policy.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    del config["step_positions"], config["termination_clock"]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    loaded = CasILPolicy.from_pretrained(tmp_path)
+    assert loaded.config.step_positions == "skill" and CasILConfig().step_positions == "window"
+    assert loaded.config.termination_clock is False
+    expected, _ = rollout(policy, meta.stats, steps=6)
+    assert np.array_equal(rollout(loaded, meta.stats, steps=6)[0], expected)

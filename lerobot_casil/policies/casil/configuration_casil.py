@@ -10,6 +10,7 @@ from lerobot_casil.text import MINILM_ID
 
 
 TERMINATION_INPUTS = ("history", "state")
+STEP_POSITIONS = ("skill", "window")
 
 
 @register_policy_type("casil")
@@ -74,6 +75,19 @@ class CasILConfig(CommonPolicyConfig):
             and the current observation, through a small MLP, so the estimate must come from how far the state
             is from the skill's end state and rises again if something undoes the skill's progress. The
             action head reads the history either way.
+        step_positions: The position each step of the low level's history gets. "window" (default): its slot
+            in the `history_length`-step window (as flat BC does), so the actions depend on the skill and the
+            recent observations, not on the time since the skill started: a skill slowed or undone by a
+            disturbance is not driven on by its clock. "skill": its index inside the current skill (0 at the
+            skill's first step, up to `max_skill_steps`); the low level then knows how long the skill has run,
+            and can learn the demos' timing instead of their reaction to the state (checkpoints written before
+            this field existed use it). The cognition generator reads in-skill steps either way.
+        termination_clock: The steps-left head also reads how many steps the skill has run (an embedding of the
+            in-skill step added to its input), where its input does not already carry it (window positions, or
+            `termination_input="state"`): how long a skill has lasted is then evidence that it is over, even
+            where the state never reaches the skill's end. The actions never see it. False (default): the head
+            judges from the skill's recent observations (a skill whose end state never comes runs until the
+            `max_duration_factor` safety net).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
@@ -126,6 +140,8 @@ class CasILConfig(CommonPolicyConfig):
     termination_weight: float = 0.1
     termination_overshoot: int = 8
     termination_input: str = "history"
+    step_positions: str = "window"
+    termination_clock: bool = False
     chain_dropout: float = 0.2
     gumbel_temperature: float = 1.0
 
@@ -148,6 +164,8 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
         if self.termination_input not in TERMINATION_INPUTS:
             raise ValueError(f"termination_input must be one of {TERMINATION_INPUTS}, got {self.termination_input!r}")
+        if self.step_positions not in STEP_POSITIONS:
+            raise ValueError(f"step_positions must be one of {STEP_POSITIONS}, got {self.step_positions!r}")
         if self.termination_threshold < 0:
             raise ValueError(f"termination_threshold must be >= 0 (steps), got {self.termination_threshold}")
         if not 0.0 <= self.termination_fraction < 1.0:

@@ -77,6 +77,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
     config_class = CasILConfig
     name = "casil"
+    # Checkpoints from before these fields existed were trained with in-skill step positions.
+    legacy_field_values = {"step_positions": "skill", "termination_clock": False}
 
     def __init__(self, config: CasILConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         if not isinstance(config, CasILConfig):  # e.g. CasILPolicy.from_pretrained(<a bc or act checkpoint>)

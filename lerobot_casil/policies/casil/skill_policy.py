@@ -8,8 +8,13 @@
 
 With `termination_input="state"` the steps-left head skips the transformer: it reads [option + goal] and the
 current step's observation token alone, so it cannot count the skill's steps and has to judge from the state.
+The steps carry their slot in the window (0 .. W-1, the current step last; `step_positions="window"`, the
+default), or with `step_positions="skill"` their index inside the skill, which lets the actions follow the
+skill's clock. With window positions (or the state-read head) and `termination_clock` the in-skill step reaches
+the steps-left head alone: an embedding of it is added to the head's input.
 """
 
+import torch
 from torch import Tensor, nn
 
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
@@ -29,8 +34,15 @@ class SkillPolicy(nn.Module):
             window=config.history_length, max_steps=config.max_skill_steps,
         )
         self.action_head = nn.Linear(d, action_dim)
+        self.window_positions = config.step_positions == "window"
+        self.register_buffer("slot_steps", torch.arange(config.history_length), persistent=False)
         self.remaining_from_state = config.termination_input == "state"
-        if self.remaining_from_state:
+        # The clock goes to the steps-left head alone when the transformer's positions do not carry it.
+        self.max_skill_steps = config.max_skill_steps
+        self.clock = None
+        if config.termination_clock and (self.window_positions or self.remaining_from_state):
+            self.clock = nn.Embedding(config.max_skill_steps, d)
+        if self.remaining_from_state or self.clock is not None:
             self.remaining_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 1))
         else:
             self.remaining_head = nn.Linear(d, 1)
@@ -40,10 +52,17 @@ class SkillPolicy(nn.Module):
         return option + self.goal_proj(goal_text)
 
     def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor) -> tuple[Tensor, Tensor]:
-        """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W)."""
-        h = self.body(first, obs_tokens, obs_valid, obs_steps)
+        """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W).
+        `obs_steps` are in-skill step indices; ignored with window positions (the window is right-aligned: its
+        last slot is the current step, in training and at run time alike)."""
+        positions = obs_steps
+        if self.window_positions:
+            positions = self.slot_steps[-obs_tokens.shape[1]:].expand(obs_tokens.shape[0], -1)
+        h = self.body(first, obs_tokens, obs_valid, positions)
         # "state": each step's own observation token plus the skill's conditioning token, no attention.
         head_input = first[:, None] + obs_tokens if self.remaining_from_state else h
+        if self.clock is not None:  # how long the skill has run is evidence that it is over, not of how to act
+            head_input = head_input + self.clock(obs_steps.clamp(0, self.max_skill_steps - 1))
         return self.action_head(h), self.remaining_head(head_input).squeeze(-1)
 
     def forward(
