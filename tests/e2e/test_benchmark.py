@@ -4,6 +4,7 @@ resumability, and Option-GAIL's CLI resuming a run the benchmark started."""
 import json
 
 import lerobot_casil.bench.benchmark as bench
+import lerobot_casil.bench.runs as bench_runs
 from lerobot_casil.bench.runs import EVAL_PERTURBATION
 from support.cli import run
 
@@ -87,6 +88,7 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
         return real_run_cli(cmd, log, tag, **kw)
 
     monkeypatch.setattr(bench, "run_cli", recording_run_cli)
+    monkeypatch.setattr(bench_runs, "run_cli", recording_run_cli)  # lerobot-eval goes through runs.evaluate
     bench.main(args)
     programs = [c[0].rsplit("/", 1)[-1] for c in calls]
     assert "lerobot-train" not in programs
