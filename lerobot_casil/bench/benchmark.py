@@ -151,7 +151,8 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     if method == "option_gail" and trained.is_file() and (ckpt / "config.json").is_file():
         # An interrupted Option-GAIL cell keeps its H-BC start and resumes the online run from its checkpoint.
         log(f"{name}: H-BC start already trained, Option-GAIL resumes")
-        train_s, train_stats = (lambda r: (r["train_s"], r["stats"]))(json.loads(trained.read_text()))
+        record = json.loads(trained.read_text())
+        train_s, train_stats = record["train_s"], record["stats"]
         train_log = (logs / f"{name}.train.log").read_text()
     else:
         shutil.rmtree(run_dir, ignore_errors=True)

@@ -38,7 +38,6 @@ class SkillPolicy(nn.Module):
         self.register_buffer("slot_steps", torch.arange(config.history_length), persistent=False)
         self.remaining_from_state = config.termination_input == "state"
         # The clock goes to the steps-left head alone when the transformer's positions do not carry it.
-        self.max_skill_steps = config.max_skill_steps
         self.clock = None
         if config.termination_clock and (self.window_positions or self.remaining_from_state):
             self.clock = nn.Embedding(config.max_skill_steps, d)
@@ -53,8 +52,9 @@ class SkillPolicy(nn.Module):
 
     def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor) -> tuple[Tensor, Tensor]:
         """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W).
-        `obs_steps` are in-skill step indices; ignored with window positions (the window is right-aligned: its
-        last slot is the current step, in training and at run time alike)."""
+        `obs_steps` are in-skill step indices (clamped by the callers): the positions with in-skill positions,
+        else only the clock's input; window positions are the slots of the right-aligned window (its last slot
+        is the current step, in training and at run time alike)."""
         positions = obs_steps
         if self.window_positions:
             positions = self.slot_steps[-obs_tokens.shape[1]:].expand(obs_tokens.shape[0], -1)
@@ -62,7 +62,7 @@ class SkillPolicy(nn.Module):
         # "state": each step's own observation token plus the skill's conditioning token, no attention.
         head_input = first[:, None] + obs_tokens if self.remaining_from_state else h
         if self.clock is not None:  # how long the skill has run is evidence that it is over, not of how to act
-            head_input = head_input + self.clock(obs_steps.clamp(0, self.max_skill_steps - 1))
+            head_input = head_input + self.clock(obs_steps)
         return self.action_head(h), self.remaining_head(head_input).squeeze(-1)
 
     def forward(
