@@ -6,6 +6,13 @@
 
 Each level gets its own generalised advantage estimate (GAE) of the same reward against its own value, and
 the clipped PPO objective; the option level also gets an entropy bonus, so options keep being explored.
+
+What comes after an episode's last step (`end_values`): an episode the env *terminated* (its task done) goes on
+in the absorbing state, worth its discriminator reward at every step, r_abs / (1 - gamma); an episode cut by
+the time limit would have gone on from its final observation, worth the critic's V(s', c). Counting nothing
+after every end, as for an env whose episodes only end by failing, makes the imitation reward (always
+positive) a bonus for staying in the episode, so on an env that ends an episode when its task is done the
+policy learns to avoid finishing (Kostrikov et al., 2019, "Discriminator-Actor-Critic", on absorbing states).
 """
 
 from __future__ import annotations
@@ -31,14 +38,19 @@ class OptionCritic(nn.Module):
         return self.net(obs)
 
 
-def gae(rewards: Tensor, values: Tensor, valid: Tensor, gamma: float, lam: float) -> tuple[Tensor, Tensor]:
-    """Advantages and returns (T, N) of per-env episodes that end at their last valid step (value 0 after it:
-    a time limit is treated as an end, as the reference implementation does)."""
+def gae(rewards: Tensor, values: Tensor, valid: Tensor, gamma: float, lam: float,
+        end_value: Tensor | None = None) -> tuple[Tensor, Tensor]:  # fmt: skip
+    """Advantages and returns (T, N) of per-env episodes that end at their last valid step, followed by a state
+    worth `end_value` (N,) (None: 0, nothing after the end)."""
     adv = torch.zeros_like(rewards)
     running = torch.zeros_like(rewards[0])
     next_value = torch.zeros_like(rewards[0])
-    for t in reversed(range(rewards.shape[0])):
+    after = torch.zeros_like(rewards[0]) if end_value is None else end_value.to(rewards)
+    t_len = rewards.shape[0]
+    for t in reversed(range(t_len)):
         mask = valid[t].to(rewards.dtype)
+        last = valid[t] & (~valid[t + 1] if t + 1 < t_len else torch.ones_like(valid[t]))
+        next_value = torch.where(last, after, next_value)
         delta = rewards[t] + gamma * next_value - values[t]
         running = (delta + gamma * lam * running) * mask
         adv[t] = running
@@ -60,6 +72,20 @@ class PPOSettings:
     max_grad_norm: float = 10.0
 
 
+def end_values(critic: OptionCritic, batch: RolloutBatch, absorbing_reward: float | None,
+               gamma: float) -> Tensor | None:  # fmt: skip
+    """(N,) value of what follows each episode's last step (module docstring): r_abs / (1 - gamma) where the env
+    terminated it, V(final observation, last option) where it was cut. None without `absorbing_reward` or
+    without the batch's ends (then nothing follows an end)."""
+    if absorbing_reward is None or batch.terminated is None or batch.final_obs is None:
+        return None
+    last_step = batch.valid.sum(0).clamp(min=1) - 1  # valid is a prefix of each column
+    last_option = batch.option.gather(0, last_step[None])[0]
+    with torch.no_grad():
+        cut = critic(batch.final_obs).gather(-1, last_option[:, None])[:, 0]
+    return torch.where(batch.terminated, torch.full_like(cut, absorbing_reward / (1.0 - gamma)), cut)
+
+
 def _clipped(logp: Tensor, old_logp: Tensor, adv: Tensor, clip: float) -> Tensor:
     ratio = (logp - old_logp).clamp(max=15.0).exp()
     return -torch.min(adv * ratio, adv * ratio.clamp(1.0 - clip, 1.0 + clip)).mean()
@@ -70,9 +96,10 @@ def _normalised(x: Tensor) -> Tensor:
 
 
 def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tensor, settings: PPOSettings,
-               optimizer: torch.optim.Optimizer) -> dict:  # fmt: skip
+               optimizer: torch.optim.Optimizer, absorbing_reward: float | None = None) -> dict:  # fmt: skip
     """Several epochs of minibatch PPO on one rollout batch (rewards (T, N) from the discriminator); the optimizer
-    holds the policy's and the critic's parameters. Returns the last epoch's mean losses."""
+    holds the policy's and the critic's parameters. `absorbing_reward`: the discriminator's reward of the
+    absorbing state (None: nothing follows an episode's end). Returns the last epoch's mean losses."""
     with torch.no_grad():
         t_len, n = batch.valid.shape
         flat = batch.obs.reshape(t_len * n, -1)
@@ -81,8 +108,10 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
         p_next = option_distribution(policy, tokens, batch.prev_option.reshape(-1)).probs.reshape(t_len, n, -1)
         v_hi = (values * p_next).sum(-1)
         v_lo = values.gather(-1, batch.option[..., None])[..., 0]
-        adv_hi, ret_hi = gae(rewards, v_hi, batch.valid, settings.gamma, settings.lam)
-        adv_lo, ret_lo = gae(rewards, v_lo, batch.valid, settings.gamma, settings.lam)
+        # One value after the end for both levels: the option is taken to go on past a time limit.
+        after = end_values(critic, batch, absorbing_reward, settings.gamma)
+        adv_hi, ret_hi = gae(rewards, v_hi, batch.valid, settings.gamma, settings.lam, after)
+        adv_lo, ret_lo = gae(rewards, v_lo, batch.valid, settings.gamma, settings.lam, after)
 
     idx = batch.valid.reshape(-1).nonzero().squeeze(1)  # only the steps inside an episode
     obs_keys = list(batch.policy_obs[0])

@@ -23,7 +23,9 @@ from lerobot_casil.option_gail.options import flat_obs
 class RolloutBatch:
     """T steps x N envs (one episode each). `obs` (T, N, D) flat vector observations; `policy_obs` the
     preprocessed observation dict per step (for re-encoding in the PPO update); `valid` (T, N) False after an
-    episode's end."""
+    episode's end; `terminated` (N,) whether the env ended the episode (its task done) rather than its time
+    limit; `final_obs` (N, D) the observation after each episode's last step (where a cut episode would go on).
+    Without the last two, every end counts as a time limit with nothing after it."""
 
     obs: Tensor
     policy_obs: list[dict[str, Tensor]]
@@ -35,6 +37,8 @@ class RolloutBatch:
     logp_action: Tensor  # (T, N)
     valid: Tensor  # (T, N) bool
     success: np.ndarray  # (N,) the env's own success flag (reported, never a reward)
+    terminated: Tensor | None = None  # (N,) bool
+    final_obs: Tensor | None = None  # (N, D)
 
     @property
     def env_steps(self) -> int:
@@ -74,6 +78,9 @@ def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[in
     prev = torch.full((n,), k, dtype=torch.long)
     done = np.zeros(n, dtype=bool)
     success = np.zeros(n, dtype=bool)
+    terminated_at_end = np.zeros(n, dtype=bool)
+    just_ended = np.zeros(n, dtype=bool)  # their observation now is the one after their last step
+    final_obs = None
     steps: dict[str, list] = {key: [] for key in ("obs", "policy_obs", "action", "prev", "option", "lp_o", "lp_a",
                                                   "valid")}  # fmt: skip
     max_steps = env.call("_max_episode_steps")[0]
@@ -82,6 +89,7 @@ def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[in
             break
         batch = pre(env_pre({**preprocess_observation(observation), "task": tasks}))
         obs = {key: batch[key] for key in obs_keys}
+        final_obs = _keep_final(final_obs, flat_obs(obs, obs_keys), just_ended)
         tokens = step_tokens(policy, obs, tasks)
         options = option_distribution(policy, tokens, prev)
         option = options.sample()
@@ -99,11 +107,28 @@ def sample_episodes(env, policy, processors, obs_keys: list[str], seeds: list[in
         steps["valid"].append(torch.from_numpy(~done))
         ended = (terminated | truncated) & ~done
         success |= _successes(info, n) & ended
+        terminated_at_end |= np.asarray(terminated, dtype=bool) & ended
         done |= ended
+        just_ended = ended
         prev = option
+    last = just_ended | ~done  # an episode still running at the step cap is cut here, as by a time limit
+    if last.any():
+        batch = pre(env_pre({**preprocess_observation(observation), "task": tasks}))
+        final_obs = _keep_final(final_obs, flat_obs({key: batch[key] for key in obs_keys}, obs_keys), last)
     stack = {key: torch.stack(v) for key, v in steps.items() if key != "policy_obs"}
     return RolloutBatch(stack["obs"], steps["policy_obs"], tasks, stack["action"], stack["prev"], stack["option"],
-                        stack["lp_o"], stack["lp_a"], stack["valid"], success)  # fmt: skip
+                        stack["lp_o"], stack["lp_a"], stack["valid"], success, torch.from_numpy(terminated_at_end),
+                        final_obs)  # fmt: skip
+
+
+def _keep_final(final_obs: Tensor | None, obs: Tensor, just_ended: np.ndarray) -> Tensor:
+    """`final_obs` with the rows of the envs that just ended taken from `obs` (the first call: a copy of `obs`,
+    overwritten as the episodes end)."""
+    if final_obs is None:
+        return obs.clone()
+    mask = torch.from_numpy(just_ended)
+    final_obs[mask] = obs[mask]
+    return final_obs
 
 
 def concat_batches(batches: list[RolloutBatch]) -> RolloutBatch:
@@ -121,6 +146,9 @@ def concat_batches(batches: list[RolloutBatch]) -> RolloutBatch:
                        for b in batches], dim=1)  # fmt: skip
     policy_obs = [{key: torch.cat([b.policy_obs[min(t, len(b.policy_obs) - 1)][key] for b in batches])
                    for key in batches[0].policy_obs[0]} for t in range(t_len)]  # fmt: skip
+    known = all(b.terminated is not None and b.final_obs is not None for b in batches)
     return RolloutBatch(cat("obs"), policy_obs, [t for b in batches for t in b.tasks], cat("action"),
                         cat("prev_option"), cat("option"), cat("logp_option"), cat("logp_action"), valid,
-                        np.concatenate([b.success for b in batches]))  # fmt: skip
+                        np.concatenate([b.success for b in batches]),
+                        torch.cat([b.terminated for b in batches]) if known else None,
+                        torch.cat([b.final_obs for b in batches]) if known else None)  # fmt: skip

@@ -7,7 +7,11 @@ One iteration:
     3. the discriminator: `discriminator_epochs` passes of minibatches, policy steps against demo steps;
     4. the reward r = -log sigmoid(D) of every sampled step, and `ppo_update` (the critic alone for the first
        `critic_warmup_iterations`, so a pretrained policy is not pushed around by an untrained critic).
-The env's own reward is never used; its success flag is only reported.
+The env's own reward is never used; its success flag is only reported. With `absorbing_end` (default) an
+episode the env terminates ends in an absorbing state that D scores like any step: every demo ends there (demos
+are taken to end where their task is done), so does every terminated policy episode, and its reward is what
+finishing is worth (see `ppo.end_values`); without it nothing follows an episode's end, which on envs that end an
+episode when its task is done rewards not finishing.
 
 Output folder (LeRobot's layout): `checkpoints/<env steps, 9 digits>/pretrained_model/` (an ordinary `hbc`
 checkpoint with its processors), `checkpoints/<...>/training_state.pt` (discriminator, critic, optimizers,
@@ -28,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_casil.option_gail.discriminator import OptionDiscriminator
+from lerobot_casil.option_gail.discriminator import OptionDiscriminator, with_absorbing
 from lerobot_casil.option_gail.options import DemoEpisode, demo_steps
 from lerobot_casil.option_gail.ppo import OptionCritic, PPOSettings, ppo_update
 from lerobot_casil.option_gail.rollouts import RolloutBatch, concat_batches, sample_episodes
@@ -59,6 +63,9 @@ class OptionGAILConfig:
             paper's 3e-4 because it starts trained (H-BC), not from scratch.
         discriminator_epochs / discriminator_batch_size: Discriminator passes over the iteration's samples.
         critic_warmup_iterations: First iterations that train the critic (and the discriminator) only.
+        absorbing_end: Terminated episodes (and every demo) end in an absorbing state the discriminator scores,
+            and a time limit's cut is bootstrapped by the critic. False: nothing follows any end (runs made
+            before this option resume only with it False).
         ppo: Hierarchical PPO settings (`PPOSettings`).
         seed: Seeds torch and the episodes (iteration i uses seeds seed + i * num_envs, ...).
         resume: Continue from `output_dir/checkpoints/last`.
@@ -79,6 +86,7 @@ class OptionGAILConfig:
     discriminator_epochs: int = 2
     discriminator_batch_size: int = 256
     critic_warmup_iterations: int = 2
+    absorbing_end: bool = True
     ppo: PPOSettings = field(default_factory=PPOSettings)
     seed: int = 0
     resume: bool = False
@@ -166,11 +174,17 @@ def _rewards(disc: OptionDiscriminator, batch: RolloutBatch) -> torch.Tensor:
     return r.reshape(t_len, n) * batch.valid
 
 
-def _policy_steps(batch: RolloutBatch) -> tuple[torch.Tensor, ...]:
+def _policy_steps(batch: RolloutBatch, absorbing: bool = False) -> tuple[torch.Tensor, ...]:
+    """The batch's valid steps (obs, action, prev_option, option); with `absorbing`, their absorbing flag and one
+    absorbing row per terminated episode."""
     keep = batch.valid.reshape(-1)
     t_len, n = batch.valid.shape
-    return (batch.obs.reshape(t_len * n, -1)[keep], batch.action.reshape(t_len * n, -1)[keep],
-            batch.prev_option.reshape(-1)[keep], batch.option.reshape(-1)[keep])  # fmt: skip
+    steps = (batch.obs.reshape(t_len * n, -1)[keep], batch.action.reshape(t_len * n, -1)[keep],
+             batch.prev_option.reshape(-1)[keep], batch.option.reshape(-1)[keep])  # fmt: skip
+    if not absorbing:
+        return steps
+    ends = 0 if batch.terminated is None else int(batch.terminated.sum())
+    return with_absorbing(steps, ends)
 
 
 def update_discriminator(disc, optimizer, policy_steps, demo, epochs: int, batch_size: int) -> float:
@@ -204,6 +218,11 @@ class _Run:
                                       "Run without --resume to start, or point --output_dir at the earlier run.")
             start = last / "pretrained_model"
             state = torch.load(last / TRAINING_STATE, weights_only=False)
+            saved = state.get("config", {}).get("absorbing_end", False)  # runs from before the option had none
+            if saved != cfg.absorbing_end:
+                flag = "--no-absorbing-end" if not saved else "no --no-absorbing-end"
+                raise OptionGAILError(f"--resume: the run at {last} was made with absorbing_end={saved}; resume it "
+                                      f"with {flag}, or start a new run in another --output_dir.")
         elif (Path(cfg.output_dir) / "checkpoints").exists():
             raise OptionGAILError(f"{cfg.output_dir} already holds an Option-GAIL run; pass --resume to continue it "
                                   "or another --output_dir.")
@@ -213,7 +232,7 @@ class _Run:
         obs_dim = sum(int(np.prod(self.policy.config.input_features[k].shape)) for k in self.obs_keys)
         k = self.policy.config.num_options
         action_dim = self.policy.config.action_feature.shape[0]
-        self.disc = OptionDiscriminator(obs_dim, action_dim, k)
+        self.disc = OptionDiscriminator(obs_dim, action_dim, k, absorbing=cfg.absorbing_end)
         self.critic = OptionCritic(obs_dim, k)
         self.disc_opt = torch.optim.Adam(self.disc.parameters(), lr=cfg.discriminator_lr)
         self.ppo_opt = torch.optim.Adam([{"params": self.policy.parameters(), "lr": cfg.policy_lr},
@@ -292,19 +311,23 @@ def train(cfg: OptionGAILConfig, log=print) -> Path:
                 sampled += batch.env_steps
             batch = concat_batches(batches)  # one PPO update on all of the iteration's episodes
             demo = demo_steps(run.policy, demos, run.obs_keys)
-            accuracy = update_discriminator(run.disc, run.disc_opt, _policy_steps(batch), demo,
+            if cfg.absorbing_end:
+                demo = with_absorbing(demo, len(demos))  # every demo ends where its task is done
+            accuracy = update_discriminator(run.disc, run.disc_opt, _policy_steps(batch, cfg.absorbing_end), demo,
                                             cfg.discriminator_epochs, cfg.discriminator_batch_size)  # fmt: skip
             warmup = run.iteration < cfg.critic_warmup_iterations
             run.ppo_opt.param_groups[0]["lr"] = 0.0 if warmup else cfg.policy_lr
             rewards = _rewards(run.disc, batch)
-            stats = ppo_update(run.policy, run.critic, batch, rewards, cfg.ppo, run.ppo_opt)
+            absorbing_reward = run.disc.absorbing_reward() if cfg.absorbing_end else None
+            stats = ppo_update(run.policy, run.critic, batch, rewards, cfg.ppo, run.ppo_opt, absorbing_reward)
             run.env_steps += sampled
             run.iteration += 1
             run.wall_s += time.perf_counter() - t0
             success = float(np.mean(batch.success))
             line = {"iteration": run.iteration, "env_steps": run.env_steps, "wall_s": run.wall_s,
                     "sampled_success": success, "discriminator_accuracy": accuracy,
-                    "mean_reward": float(rewards.sum() / batch.valid.sum()), "critic_only": warmup, **stats}  # fmt: skip
+                    "mean_reward": float(rewards.sum() / batch.valid.sum()), "absorbing_reward": absorbing_reward,
+                    "terminated": float(batch.terminated.float().mean()), "critic_only": warmup, **stats}  # fmt: skip
             with progress.open("a") as f:
                 f.write(json.dumps(line) + "\n")
             log(f"iteration {run.iteration}: {run.env_steps}/{cfg.env_steps} env steps, sampled success "

@@ -42,6 +42,71 @@ def test_gae_stops_at_each_episode_end():
     assert torch.equal(ret, adv)  # zero values
 
 
+def test_gae_counts_what_follows_each_end():
+    rewards = torch.ones(3, 2)
+    values = torch.zeros(3, 2)
+    valid = torch.tensor([[True, True], [True, True], [False, True]])
+    adv, _ = gae(rewards, values, valid, gamma=0.5, lam=1.0, end_value=torch.tensor([8.0, 4.0]))
+    assert torch.allclose(adv[:, 0], torch.tensor([1 + 0.5 + 0.25 * 8, 1 + 0.5 * 8, 0.0]))
+    assert torch.allclose(adv[:, 1], torch.tensor([1 + 0.5 + 0.25 + 0.125 * 4, 1 + 0.5 + 0.25 * 4, 1 + 0.5 * 4]))
+
+
+def test_with_an_absorbing_end_finishing_early_is_worth_more_than_running_out_the_clock():
+    """The imitation reward is positive on every step. With nothing after an end, an episode that the env ends
+    (task done) after 3 steps returns less than one that runs 10 steps to its time limit: the policy is paid to
+    not finish. With the absorbing state after a terminated end, finishing is worth its reward forever."""
+    from lerobot_casil.option_gail.ppo import end_values
+
+    t_len, gamma = 10, 0.99
+    valid = torch.zeros(t_len, 2, dtype=torch.bool)
+    valid[:3, 0], valid[:, 1] = True, True
+    critic = OptionCritic(5, 2)
+    torch.nn.init.zeros_(critic.net[-1].weight)
+    torch.nn.init.zeros_(critic.net[-1].bias)  # V = 0 everywhere: what follows the cut is worth nothing
+    batch = RolloutBatch(torch.zeros(t_len, 2, 5), [], ["", ""], torch.zeros(t_len, 2, 1),
+                         torch.zeros(t_len, 2, dtype=torch.long), torch.zeros(t_len, 2, dtype=torch.long),
+                         torch.zeros(t_len, 2), torch.zeros(t_len, 2), valid, np.array([True, False]),
+                         torch.tensor([True, False]), torch.randn(2, 5))  # fmt: skip
+    rewards = 0.5 * valid.float()
+    zeros = torch.zeros(t_len, 2)
+    _, without = gae(rewards, zeros, valid, gamma, 1.0, end_values(critic, batch, None, gamma))
+    _, with_end = gae(rewards, zeros, valid, gamma, 1.0, end_values(critic, batch, 0.5, gamma))
+    assert without[0, 0] < without[0, 1]  # the bias: running out the clock pays more
+    assert with_end[0, 0] > with_end[0, 1]  # finishing pays more
+    assert torch.isclose(with_end[0, 0], torch.tensor(0.5 * (1 + gamma + gamma**2) + gamma**3 * 0.5 / (1 - gamma)))
+    assert torch.equal(with_end[:, 1], without[:, 1])  # a cut episode is bootstrapped by V, here 0
+
+
+def test_the_discriminator_learns_that_demos_end_in_the_absorbing_state():
+    from lerobot_casil.option_gail.discriminator import absorbing_rows, with_absorbing
+
+    torch.manual_seed(0)
+    n, k = 400, 3
+    demo = with_absorbing((torch.randn(n, 6), torch.randn(n, 2), torch.randint(k + 1, (n,)), torch.randint(k, (n,))),
+                          ends=40)  # fmt: skip
+    policy = with_absorbing((torch.randn(n, 6), torch.randn(n, 2), torch.randint(k + 1, (n,)), torch.randint(k, (n,))),
+                            ends=0)  # episodes that never finished  # fmt: skip
+    disc = OptionDiscriminator(6, 2, k, absorbing=True)
+    update_discriminator(disc, torch.optim.Adam(disc.parameters(), lr=1e-3), policy, demo, epochs=30, batch_size=64)
+    with torch.no_grad():
+        step_reward = float(disc.reward(*policy).mean())
+    assert disc.absorbing_reward() > 2 * step_reward
+    # an absorbing row is the flag alone: whatever else it carries is ignored
+    row = absorbing_rows(1, 6, 2)
+    noisy = (torch.randn(1, 6), torch.randn(1, 2), torch.tensor([1]), torch.tensor([2]), row[4])
+    assert torch.allclose(disc(*noisy), disc(*row))
+
+
+def test_resuming_a_run_with_the_other_absorbing_setting_is_refused(tmp_path):
+    from lerobot_casil.option_gail.trainer import TRAINING_STATE, OptionGAILConfig, OptionGAILError, _Run
+
+    last = tmp_path / "run" / "checkpoints" / "last"
+    last.mkdir(parents=True)
+    torch.save({"config": {}}, last / TRAINING_STATE)  # a run from before the option: no absorbing end
+    with pytest.raises(OptionGAILError, match="absorbing_end=False; resume it with --no-absorbing-end"):
+        _Run(OptionGAILConfig(policy_path=tmp_path, output_dir=tmp_path / "run", resume=True))
+
+
 @pytest.fixture(scope="module")
 def hbc_and_demos(fetch_dataset):
     from lerobot.policies.factory import make_pre_post_processors
@@ -203,3 +268,7 @@ def test_each_batch_of_episodes_is_new(hbc_and_demos, fetch_dataset):
     assert first.valid.shape == (12, 2) and first.env_steps == 24 == second.env_steps
     assert not torch.allclose(first.obs[0], second.obs[0])  # new seeds, new start states
     assert not torch.allclose(second.obs[0], second.obs[-1])  # the second batch moves: not a frozen replay
+    # 12 steps of an untrained policy never finish fetch: both episodes are cut by the time limit, and what
+    # would follow each is the observation after its 12th step, not one the policy acted on
+    assert not first.terminated.any() and first.final_obs.shape == (2, 28)
+    assert not torch.allclose(first.final_obs, first.obs[-1])
