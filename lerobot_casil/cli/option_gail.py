@@ -35,6 +35,8 @@ def parse(argv: list[str]):
         p.add_argument(f"--ppo.{name}", dest=f"ppo_{name}", type=type(value), default=value)
     p.add_argument("--no-absorbing-end", dest="absorbing_end", action="store_false",
                    help="nothing follows an episode's end (no absorbing state; how runs were made before the option)")
+    p.add_argument("--no-std-from-demos", dest="std_from_demos", action="store_false",
+                   help="sample with H-BC's own action std instead of its maximum-likelihood value on the demos")
     p.add_argument("--resume", action="store_true", help="continue from <output_dir>/checkpoints/last")
     env_args = [a for a in argv if a.startswith("--env.")]
     args = p.parse_args([a for a in argv if not a.startswith("--env.")])

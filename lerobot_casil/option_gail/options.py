@@ -57,6 +57,33 @@ def demo_steps(policy: HBCPolicy, demos: list[DemoEpisode], obs_keys: list[str])
     return torch.cat(obs_rows), torch.cat(actions), torch.cat(prevs), torch.cat(options)
 
 
+@torch.no_grad()
+def fit_action_std(policy: HBCPolicy, demos: list[DemoEpisode]) -> Tensor:
+    """Set each option's action std to its maximum-likelihood value on the demos: the root-mean-square of the demo
+    actions around the policy's means, under the demos' most likely options (per option and action dimension;
+    an option no demo step uses keeps its std). Returns the new stds (K, A).
+
+    H-BC learns its std by gradient steps from 1 and, at a checkpoint that already imitates well, the std is
+    often still near the actions' whole spread; sampled with that std the policy is close to random, and the
+    discriminator tells its steps from the demos' by the noise alone."""
+    k = policy.config.num_options
+    sq = torch.zeros(k, policy.log_std.shape[1])
+    counts = torch.zeros(k)
+    for ep in demos:
+        tokens = step_tokens(policy, ep.obs, [ep.task] * ep.action.shape[0])
+        log_act, means = policy._action_logp(tokens, ep.action)  # (T, K), (T, K, A)
+        path = viterbi(policy._transition_logp(tokens), log_act)
+        residual = ep.action - means[torch.arange(path.numel()), path]
+        sq.index_add_(0, path, residual.pow(2))
+        counts.index_add_(0, path, torch.ones(path.numel()))
+    used = counts > 0
+    std = policy.log_std.exp().clone()
+    std[used] = (sq[used] / counts[used, None]).sqrt().clamp(min=1e-3)
+    log_std = std.log().clamp(policy.config.min_log_std, policy.config.max_log_std)
+    policy.log_std.copy_(log_std)
+    return log_std.exp()
+
+
 def flat_obs(obs: dict[str, Tensor], keys: list[str]) -> Tensor:
     """The vector observation keys concatenated in `keys` order: what the discriminator and critic read."""
     return torch.cat([obs[key].flatten(1) for key in keys], dim=-1)

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from lerobot_casil.option_gail.discriminator import OptionDiscriminator, with_absorbing
-from lerobot_casil.option_gail.options import DemoEpisode, demo_steps
+from lerobot_casil.option_gail.options import DemoEpisode, demo_steps, fit_action_std
 from lerobot_casil.option_gail.ppo import OptionCritic, PPOSettings, ppo_update
 from lerobot_casil.option_gail.rollouts import RolloutBatch, concat_batches, sample_episodes
 
@@ -66,6 +66,9 @@ class OptionGAILConfig:
         absorbing_end: Terminated episodes (and every demo) end in an absorbing state the discriminator scores,
             and a time limit's cut is bootstrapped by the critic. False: nothing follows any end (runs made
             before this option resume only with it False).
+        std_from_demos: At a fresh start, set each option's action std to its maximum-likelihood value on the
+            demos (`options.fit_action_std`) before sampling; False: H-BC's own std, which at a short training's
+            checkpoint is close to the actions' whole spread.
         ppo: Hierarchical PPO settings (`PPOSettings`).
         seed: Seeds torch and the episodes (iteration i uses seeds seed + i * num_envs, ...).
         resume: Continue from `output_dir/checkpoints/last`.
@@ -87,6 +90,7 @@ class OptionGAILConfig:
     discriminator_batch_size: int = 256
     critic_warmup_iterations: int = 2
     absorbing_end: bool = True
+    std_from_demos: bool = True
     ppo: PPOSettings = field(default_factory=PPOSettings)
     seed: int = 0
     resume: bool = False
@@ -288,6 +292,10 @@ def train(cfg: OptionGAILConfig, log=print) -> Path:
     run = _Run(cfg)
     repo_id, root = training_dataset(cfg)
     demos = load_demos(repo_id, root, run.pre, run.obs_keys)
+    if cfg.std_from_demos and run.env_steps == 0:
+        before = run.policy.log_std.exp().mean().item()
+        after = fit_action_std(run.policy, demos).mean().item()
+        log(f"action std set from the demos: mean {before:.3f} -> {after:.3f} (normalised action units)")
     envs = make_env(cfg.env, n_envs=cfg.num_envs)
     env = next(iter(next(iter(envs.values())).values()))
     env_pre, env_post = make_env_pre_post_processors(cfg.env, run.policy.config)

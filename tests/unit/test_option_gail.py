@@ -130,6 +130,33 @@ def test_demos_are_normalised_and_get_one_option_per_step(hbc_and_demos):
     assert option.max() < k and prev.max() <= k
 
 
+def test_the_action_std_is_refit_to_its_maximum_likelihood_on_the_demos(hbc_and_demos):
+    import copy
+
+    from lerobot_casil.option_gail.hierarchy import step_tokens
+    from lerobot_casil.option_gail.options import fit_action_std
+
+    policy, demos = hbc_and_demos
+    policy = copy.deepcopy(policy)
+    with torch.no_grad():
+        tokens = [step_tokens(policy, ep.obs, [ep.task] * ep.action.shape[0]) for ep in demos]
+        paths = [viterbi(policy._transition_logp(t), policy._action_logp(t, ep.action)[0])
+                 for t, ep in zip(tokens, demos, strict=True)]  # fmt: skip
+
+        def log_likelihood():  # of the demo actions under the options fit_action_std infers
+            return sum(float(policy._action_logp(t, ep.action)[0][torch.arange(p.numel()), p].sum())
+                       for t, ep, p in zip(tokens, demos, paths, strict=True))  # fmt: skip
+
+        before_std, before = policy.log_std.exp().clone(), log_likelihood()
+        std = fit_action_std(policy, demos)
+        best = log_likelihood()
+        assert best > before and torch.allclose(policy.log_std.exp(), std)
+        assert not torch.allclose(std, before_std)
+        for factor in (0.8, 1.25):  # the maximum: a narrower or a wider std fits the demos worse
+            policy.log_std.copy_(std.log() + np.log(factor))
+            assert log_likelihood() < best
+
+
 def test_discriminator_separates_demo_steps_from_random_ones(hbc_and_demos):
     policy, demos = hbc_and_demos
     torch.manual_seed(0)
