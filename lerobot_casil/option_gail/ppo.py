@@ -70,6 +70,10 @@ class PPOSettings:
     option_entropy: float = 1e-2
     value_weight: float = 0.5
     max_grad_norm: float = 10.0
+    # Stop the update's epochs once a minibatch's approximate KL divergence from the sampling policy (options
+    # and actions together) exceeds 1.5 x this, before stepping on it; 0: run every epoch. A policy that starts
+    # trained, with a narrow action std, is otherwise moved far in one update by the clipped objective alone.
+    target_kl: float = 0.02
 
 
 def end_values(critic: OptionCritic, batch: RolloutBatch, absorbing_reward: float | None,
@@ -99,7 +103,8 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
                optimizer: torch.optim.Optimizer, absorbing_reward: float | None = None) -> dict:  # fmt: skip
     """Several epochs of minibatch PPO on one rollout batch (rewards (T, N) from the discriminator); the optimizer
     holds the policy's and the critic's parameters. `absorbing_reward`: the discriminator's reward of the
-    absorbing state (None: nothing follows an episode's end). Returns the last epoch's mean losses."""
+    absorbing state (None: nothing follows an episode's end). Returns the last epoch's mean losses, the number
+    of minibatch steps taken and whether `settings.target_kl` stopped the update early."""
     with torch.no_grad():
         t_len, n = batch.valid.shape
         flat = batch.obs.reshape(t_len * n, -1)
@@ -121,11 +126,12 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
                   action=batch.action.reshape(t_len * n, -1), lp_o=batch.logp_option.reshape(-1),
                   lp_a=batch.logp_action.reshape(-1), adv_hi=adv_hi.reshape(-1), adv_lo=adv_lo.reshape(-1),
                   ret_hi=ret_hi.reshape(-1), ret_lo=ret_lo.reshape(-1), p_next=p_next.reshape(t_len * n, -1))  # fmt: skip
-    stats = {}
+    stats, steps, stopped = {}, 0, False
     for _ in range(settings.epochs):
         totals = {"option_loss": 0.0, "action_loss": 0.0, "value_loss": 0.0, "option_entropy": 0.0}
         order = idx[torch.randperm(idx.numel())]
         chunks = order.split(settings.minibatch_size)
+        epoch_steps = 0
         for mb in chunks:
             f = {key: v[mb] for key, v in fields.items()}
             tokens = step_tokens(policy, {key: v[mb] for key, v in policy_obs.items()}, [tasks[i] for i in mb])
@@ -138,6 +144,14 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
             value_loss = ((v.gather(-1, f["option"][:, None])[:, 0] - f["ret_lo"]) ** 2).mean() + (
                 ((v * f["p_next"]).sum(-1) - f["ret_hi"]) ** 2).mean()
             entropy = options.entropy().mean()
+            if settings.target_kl > 0:
+                with torch.no_grad():
+                    log_ratio = (options.log_prob(f["option"]) + actions.log_prob(f["action"]).sum(-1)
+                                 - f["lp_o"] - f["lp_a"])  # fmt: skip
+                    approx_kl = float((log_ratio.exp() - 1 - log_ratio).mean())
+                if approx_kl > 1.5 * settings.target_kl:
+                    stopped = True
+                    break
             loss = option_loss + action_loss + settings.value_weight * value_loss - settings.option_entropy * entropy
             optimizer.zero_grad()
             loss.backward()
@@ -145,6 +159,11 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
             optimizer.step()
             for key, value in (("option_loss", option_loss), ("action_loss", action_loss),
                                ("value_loss", value_loss), ("option_entropy", entropy)):  # fmt: skip
-                totals[key] += float(value.detach()) / len(chunks)
-        stats = totals
-    return stats
+                totals[key] += float(value.detach())
+            epoch_steps += 1
+        if epoch_steps:  # the mean over the minibatches this epoch stepped on
+            stats = {key: value / epoch_steps for key, value in totals.items()}
+            steps += epoch_steps
+        if stopped:
+            break
+    return {**stats, "ppo_steps": steps, "stopped_by_kl": stopped}

@@ -234,6 +234,41 @@ def test_one_ppo_update_raises_the_discriminator_reward_of_sampled_actions(hbc_a
     assert mean_reward(after) > mean_reward(before) * 1.2
 
 
+def test_the_kl_target_stops_an_update_before_it_moves_the_policy_far(hbc_and_demos):
+    import copy
+
+    from lerobot_casil.option_gail.hierarchy import action_distribution, option_distribution, step_tokens
+
+    policy0, demos = hbc_and_demos
+    demo = demo_steps(policy0, demos, OBS_KEYS)
+    t_len, n = 8, 16
+    states = demo[0][torch.randperm(demo[0].shape[0], generator=torch.Generator().manual_seed(3))[: t_len * n]]
+    batch = _sampled_batch(policy0, states, t_len, n, seed=4)
+    rewards = torch.randn(t_len, n, generator=torch.Generator().manual_seed(5))
+
+    def kl_after(target_kl):
+        policy = copy.deepcopy(policy0)
+        torch.manual_seed(6)
+        critic = OptionCritic(28, policy.config.num_options)
+        optimizer = torch.optim.Adam([{"params": policy.parameters(), "lr": 3e-3}, {"params": critic.parameters()}])
+        stats = ppo_update(policy, critic, batch, rewards, PPOSettings(epochs=8, minibatch_size=16,
+                                                                       target_kl=target_kl), optimizer)  # fmt: skip
+        with torch.no_grad():
+            obs = {key: torch.cat([o[key] for o in batch.policy_obs]) for key in batch.policy_obs[0]}
+            tokens = step_tokens(policy, obs, batch.tasks * t_len)
+            log_ratio = (option_distribution(policy, tokens, batch.prev_option.reshape(-1)).log_prob(batch.option.reshape(-1))
+                         + action_distribution(policy, tokens, batch.option.reshape(-1)).log_prob(
+                             batch.action.reshape(t_len * n, -1)).sum(-1)
+                         - batch.logp_option.reshape(-1) - batch.logp_action.reshape(-1))  # fmt: skip
+        return float((log_ratio.exp() - 1 - log_ratio).mean()), stats
+
+    free, free_stats = kl_after(0.0)
+    held, held_stats = kl_after(0.01)
+    assert not free_stats["stopped_by_kl"] and free_stats["ppo_steps"] == 8 * 8
+    assert held_stats["stopped_by_kl"] and held_stats["ppo_steps"] < free_stats["ppo_steps"]
+    assert held < 0.5 * free
+
+
 def test_a_checkpoint_that_is_not_hbc_is_refused_with_the_fix(fetch_dataset, tmp_path):
     from lerobot_casil.option_gail.trainer import OptionGAILConfig, OptionGAILError, load_hbc
 
