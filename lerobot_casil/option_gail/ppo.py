@@ -70,9 +70,10 @@ class PPOSettings:
     option_entropy: float = 1e-2
     value_weight: float = 0.5
     max_grad_norm: float = 10.0
-    # Stop the update's epochs once a minibatch's approximate KL divergence from the sampling policy (options
-    # and actions together) exceeds 1.5 x this, before stepping on it; 0: run every epoch. A policy that starts
-    # trained, with a narrow action std, is otherwise moved far in one update by the clipped objective alone.
+    # Stop stepping the policy once a minibatch's approximate KL divergence from the sampling policy (options
+    # and actions together) exceeds 1.5 x this, before stepping on it (the critic trains on through every
+    # epoch); 0: no limit. A policy that starts trained, with a narrow action std, is otherwise moved far in
+    # one update by the clipped objective alone.
     target_kl: float = 0.02
 
 
@@ -104,7 +105,7 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
     """Several epochs of minibatch PPO on one rollout batch (rewards (T, N) from the discriminator); the optimizer
     holds the policy's and the critic's parameters. `absorbing_reward`: the discriminator's reward of the
     absorbing state (None: nothing follows an episode's end). Returns the last epoch's mean losses, the number
-    of minibatch steps taken and whether `settings.target_kl` stopped the update early."""
+    of minibatch steps taken, how many of them stepped the policy, and whether `settings.target_kl` stopped it."""
     with torch.no_grad():
         t_len, n = batch.valid.shape
         flat = batch.obs.reshape(t_len * n, -1)
@@ -126,44 +127,44 @@ def ppo_update(policy, critic: OptionCritic, batch: RolloutBatch, rewards: Tenso
                   action=batch.action.reshape(t_len * n, -1), lp_o=batch.logp_option.reshape(-1),
                   lp_a=batch.logp_action.reshape(-1), adv_hi=adv_hi.reshape(-1), adv_lo=adv_lo.reshape(-1),
                   ret_hi=ret_hi.reshape(-1), ret_lo=ret_lo.reshape(-1), p_next=p_next.reshape(t_len * n, -1))  # fmt: skip
-    stats, steps, stopped = {}, 0, False
+    stats, steps, policy_steps, stopped = {}, 0, 0, False
     for _ in range(settings.epochs):
         totals = {"option_loss": 0.0, "action_loss": 0.0, "value_loss": 0.0, "option_entropy": 0.0}
         order = idx[torch.randperm(idx.numel())]
         chunks = order.split(settings.minibatch_size)
-        epoch_steps = 0
+        epoch_steps, counts = 0, {}
         for mb in chunks:
             f = {key: v[mb] for key, v in fields.items()}
-            tokens = step_tokens(policy, {key: v[mb] for key, v in policy_obs.items()}, [tasks[i] for i in mb])
-            options = option_distribution(policy, tokens, f["prev"])
-            actions = action_distribution(policy, tokens, f["option"])
-            option_loss = _clipped(options.log_prob(f["option"]), f["lp_o"], _normalised(f["adv_hi"]), settings.clip)
-            action_loss = _clipped(actions.log_prob(f["action"]).sum(-1), f["lp_a"], _normalised(f["adv_lo"]),
-                                   settings.clip)  # fmt: skip
             v = critic(f["obs"])
             value_loss = ((v.gather(-1, f["option"][:, None])[:, 0] - f["ret_lo"]) ** 2).mean() + (
                 ((v * f["p_next"]).sum(-1) - f["ret_hi"]) ** 2).mean()
-            entropy = options.entropy().mean()
-            if settings.target_kl > 0:
-                with torch.no_grad():
-                    log_ratio = (options.log_prob(f["option"]) + actions.log_prob(f["action"]).sum(-1)
-                                 - f["lp_o"] - f["lp_a"])  # fmt: skip
-                    approx_kl = float((log_ratio.exp() - 1 - log_ratio).mean())
-                if approx_kl > 1.5 * settings.target_kl:
-                    stopped = True
-                    break
-            loss = option_loss + action_loss + settings.value_weight * value_loss - settings.option_entropy * entropy
+            loss = settings.value_weight * value_loss
+            parts = {"value_loss": value_loss}
+            if not stopped:
+                tokens = step_tokens(policy, {key: x[mb] for key, x in policy_obs.items()}, [tasks[i] for i in mb])
+                options = option_distribution(policy, tokens, f["prev"])
+                actions = action_distribution(policy, tokens, f["option"])
+                logp_o, logp_a = options.log_prob(f["option"]), actions.log_prob(f["action"]).sum(-1)
+                if settings.target_kl > 0:
+                    with torch.no_grad():
+                        log_ratio = logp_o + logp_a - f["lp_o"] - f["lp_a"]
+                        stopped = float((log_ratio.exp() - 1 - log_ratio).mean()) > 1.5 * settings.target_kl
+                if not stopped:  # from here on the policy stays put and the critic goes on fitting the returns
+                    parts.update(option_loss=_clipped(logp_o, f["lp_o"], _normalised(f["adv_hi"]), settings.clip),
+                                 action_loss=_clipped(logp_a, f["lp_a"], _normalised(f["adv_lo"]), settings.clip),
+                                 option_entropy=options.entropy().mean())  # fmt: skip
+                    loss = loss + parts["option_loss"] + parts["action_loss"] - settings.option_entropy * parts["option_entropy"]
+                    policy_steps += 1
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_([p for g in optimizer.param_groups for p in g["params"]], settings.max_grad_norm)
-            optimizer.step()
-            for key, value in (("option_loss", option_loss), ("action_loss", action_loss),
-                               ("value_loss", value_loss), ("option_entropy", entropy)):  # fmt: skip
+            optimizer.step()  # parameters without a gradient (the policy's, once stopped) are left as they are
+            for key, value in parts.items():
                 totals[key] += float(value.detach())
+            for key in parts:
+                counts[key] = counts.get(key, 0) + 1
             epoch_steps += 1
-        if epoch_steps:  # the mean over the minibatches this epoch stepped on
-            stats = {key: value / epoch_steps for key, value in totals.items()}
-            steps += epoch_steps
-        if stopped:
-            break
-    return {**stats, "ppo_steps": steps, "stopped_by_kl": stopped}
+        # each loss's mean over the minibatches of the last epoch that computed it
+        stats.update({key: totals[key] / counts[key] for key in counts if counts[key]})
+        steps += epoch_steps
+    return {**stats, "ppo_steps": steps, "policy_steps": policy_steps, "stopped_by_kl": stopped}

@@ -264,8 +264,8 @@ def test_the_kl_target_stops_an_update_before_it_moves_the_policy_far(hbc_and_de
 
     free, free_stats = kl_after(0.0)
     held, held_stats = kl_after(0.01)
-    assert not free_stats["stopped_by_kl"] and free_stats["ppo_steps"] == 8 * 8
-    assert held_stats["stopped_by_kl"] and held_stats["ppo_steps"] < free_stats["ppo_steps"]
+    assert not free_stats["stopped_by_kl"] and free_stats["policy_steps"] == free_stats["ppo_steps"] == 8 * 8
+    assert held_stats["stopped_by_kl"] and held_stats["policy_steps"] < held_stats["ppo_steps"] == 8 * 8
     assert held < 0.5 * free
 
 
