@@ -24,7 +24,8 @@ and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
-casil_window_clock and casil_skill_pos (one CasIL setting each, see METHODS), bc, bc_small, hbc, act and diffusion (LeRobot's,
+casil_window_clock, casil_skill_pos and casil_no_history (one CasIL setting each, see METHODS), bc, bc_small,
+bc_no_history, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
 from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
@@ -76,6 +77,12 @@ METHODS = {
     # of BC's default, which matches CasIL's total parameter count.
     "bc_small": ("BC, CasIL's action-network size", ["--config_path=configs/policy/bc_small.json"]),
     "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
+    # The history ablation: each action from the current observation alone (H-BC's low level reads no history
+    # either), against the default 8-step windows of BC and of CasIL's low level.
+    "bc_no_history": ("BC, current observation only", ["--config_path=configs/policy/bc.json",
+                                                        "--policy.history_length=1"]),
+    "casil_no_history": ("CasIL, current observation only", ["--config_path=configs/policy/casil.json",
+                                                             "--policy.history_length=1"]),
     # H-BC's cell, then `casil-option-gail` from its checkpoint for --option-gail-env-steps in the evaluation env
     "option_gail": ("Option-GAIL", ["--config_path=configs/policy/hbc.json"]),
     "act": ("ACT (CPU-sized)", ["--config_path=configs/policy/act.json"]),
