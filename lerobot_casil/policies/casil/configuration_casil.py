@@ -94,10 +94,10 @@ class CasILConfig(CommonPolicyConfig):
             ends it too early.
         termination_fraction: The part of the threshold that scales with the skill: a skill also ends when
             the predicted steps left fall below this fraction of its predicted length (steps run so far +
-            steps left). For data where the steps-left head, a regression in log(1 + steps), stays further
-            above 0 at the end of long skills than of short ones. 0 (default): the fixed threshold alone,
-            which `termination_overshoot` makes fit both short and long skills on the envs measured
-            (docs/results/skills.md).
+            steps left). The steps-left head is a regression in log(1 + steps), so at the end of a long skill
+            it can settle at one or two steps left and never reach `termination_threshold`; the skill then
+            runs on into the safety net. 0.02 (default) leaves skills shorter than 25 steps to the fixed
+            threshold and lets a 100-step skill end at 2 steps left. 0: the fixed threshold alone.
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
         recognise_when_lost: When a skill runs into that safety net, or the last skill of the chain is over
@@ -147,7 +147,7 @@ class CasILConfig(CommonPolicyConfig):
 
     # Inference.
     termination_threshold: float = 0.5
-    termination_fraction: float = 0.0
+    termination_fraction: float = 0.02
     max_duration_factor: float = 2.0
     recognise_when_lost: bool = False
     skill_order: list[str] = field(default_factory=list)
