@@ -27,6 +27,15 @@ fi
 # (Re)install when the package is missing or pyproject.toml changed since the last install (new dependencies).
 STAMP=.venv/.lerobot_casil_pyproject.sha256
 if ! .venv/bin/python -c 'import lerobot_policy_casil' >/dev/null 2>&1 || ! sha256sum -c --status "$STAMP" 2>/dev/null; then
+  # PyPI's Linux torch is a CUDA build: the venv takes about 6.5 GB. pip's wheel cache would hold a second copy
+  # of the downloads, so it is off; and a full disk is reported before the install, not half-way through it.
+  free_kb=$(df -Pk . | awk 'NR == 2 {print $4}')
+  if ! .venv/bin/python -c 'import torch' >/dev/null 2>&1 && [ "${free_kb:-0}" -lt $((7 * 1024 * 1024)) ]; then
+    echo "setup: $(pwd) has $((free_kb / 1024)) MB free; the install needs about 7 GB (torch with its CUDA" \
+         "libraries). Free some space (old venvs, outputs/) and rerun." >&2
+    exit 1
+  fi
+  export PIP_NO_CACHE_DIR=1
   .venv/bin/python -m pip install -q --upgrade pip
   .venv/bin/python -m pip install -q -e ".[test]"
   sha256sum pyproject.toml >"$STAMP"
