@@ -185,7 +185,8 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     t0 = time.perf_counter()
     overall = online.pop("overall", None) or evaluate(ckpt, env, args.eval_episodes, args.eval_seed,
                                                       args.work / "evals" / name, "benchmark",
-                                                      eval_env_args(camera_size(args), args.perturb))  # fmt: skip
+                                                      eval_env_args(camera_size(args), args.perturb),
+                                                      videos=args.observations == "camera")  # fmt: skip
     result = {
         "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
         "success": overall["pc_success"] / 100.0,
@@ -233,7 +234,8 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
             overall = json.loads((scored / "eval_info.json").read_text())["overall"]
         else:
             overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, scored, "benchmark",
-                               eval_env_args(camera_size(args), args.perturb))  # fmt: skip
+                               eval_env_args(camera_size(args), args.perturb),
+                               videos=args.observations == "camera")  # fmt: skip
         curve.append({"env_steps": steps, "success": overall["pc_success"] / 100.0})
     progress = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
     return {"checkpoint": str(out / "checkpoints" / "last" / "pretrained_model"), "overall": overall,

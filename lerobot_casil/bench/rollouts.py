@@ -7,7 +7,7 @@
 For every episode it writes `episode_<i>.mp4` (unless `--no-video`): each frame carries the active skill's text
 and a timeline bar of the skills so far (one colour per skill of the prior), and `episode_<i>_skills.json`:
 the skill switches (step, `skill_index` in the prior, `chain_position` = how many skills ran before it, text),
-success, subtasks completed and, for kitchen, the order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
+how many of its skill choices took the prior's next slot (`next_slot_decisions` of `decisions`), success, subtasks completed and, for kitchen, the order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
 mean subtasks completed and, with `--skill-order`, how often the completed subtasks followed the commanded
 order. Evaluation seeds start at `--seed` (1000, as lerobot-eval). The policy's pre/post-processors come from
 the checkpoint folder (lerobot-train saves them there).
@@ -91,9 +91,13 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
         obs, reward, terminated, truncated, info = env.step(action.numpy()[0])
         total_reward += float(reward)
         step += 1
+    # A decision takes the prior's next slot when the k-th skill run is the prior's k-th (the chain so far is
+    # what the generator reads); choices past the end of the prior are not counted.
+    decisions = [s for s in switches if s["chain_position"] < len(prior)]
     record = {"seed": seed, "steps": step, "success": bool(info.get("is_success", False)),
               "subtasks_completed": info.get("subtasks_completed"), "sum_reward": total_reward,
-              "skill_order": skill_order, "switches": switches}
+              "skill_order": skill_order, "switches": switches, "decisions": len(decisions),
+              "next_slot_decisions": sum(s["skill_index"] == s["chain_position"] for s in decisions)}
     if hasattr(env, "completed"):
         record["completed_subtasks"] = list(env.completed)
     return record, frames

@@ -144,14 +144,24 @@ def eval_env_args(camera_size: int | None = None, perturbed: bool = False) -> li
     return args + ([f"--env.{k}={v}" for k, v in EVAL_PERTURBATION.items()] if perturbed else [])
 
 
-def evaluate(ckpt: Path, env: str, episodes: int, seed: int, out: Path, tag: str, env_args: list[str] = ()) -> dict:
-    """`lerobot-eval` of a checkpoint (batches of up to 10 envs); its `overall` metrics. `env_args`: extra
-    ``--env.*`` options (see `eval_env_args`)."""
+def evaluate(ckpt: Path, env: str, episodes: int, seed: int, out: Path, tag: str, env_args: list[str] = (),
+             videos: bool = True) -> dict:
+    """`lerobot-eval` of a checkpoint; its `overall` metrics. `env_args`: extra ``--env.*`` (see
+    `eval_env_args`) or ``--policy.*`` options.
+
+    With `videos` (LeRobot's way) the episodes run in batches of up to 10 envs in subprocesses and the first 10
+    are rendered to MP4. Without, all episodes run as one batch in this process with nothing rendered: on the
+    CPU, MuJoCo's software renderer costs more than the simulation and the policy together. lerobot-eval renders unless it records, so this path turns `--eval.recording` on (a small
+    state-only dataset, deleted afterwards; LeRobot's recording supports a single batch only). Same episodes,
+    same seeds, same metrics."""
     shutil.rmtree(out, ignore_errors=True)
     out.parent.mkdir(parents=True, exist_ok=True)
+    batching = ([f"--eval.batch_size={min(10, episodes)}"] if videos else
+                [f"--eval.batch_size={episodes}", "--eval.use_async_envs=false", "--eval.recording=true"])
     run_cli([str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--env.type=casil_{env}", *env_args,
-             f"--eval.n_episodes={episodes}", f"--eval.batch_size={min(10, episodes)}", "--policy.device=cpu",
+             f"--eval.n_episodes={episodes}", *batching, "--policy.device=cpu",
              f"--output_dir={out}", f"--seed={seed}"], out.with_name(out.name + ".log"), tag)  # fmt: skip
+    shutil.rmtree(out / "recordings", ignore_errors=True)
     return json.loads((out / "eval_info.json").read_text())["overall"]
 
 

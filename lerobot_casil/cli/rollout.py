@@ -23,6 +23,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-video", action="store_true", help="write the JSON files only")
     p.add_argument("--video-size", type=int, default=256, help="rendered frame size for state-only policies")
     p.add_argument("--episode-length", type=int, default=None, help="the env's step limit (default: the env's own)")
+    p.add_argument("--order", default="", help="kitchen only: the commanded subtask order as digits, e.g. 2013 (the "
+                                               "env's task string says it; see casil_kitchen's `order`)")
+    p.add_argument("--extra-priors-path", type=Path, default=None,
+                   help="prior files with '# task:' headers of tasks the checkpoint was not trained on (as "
+                        "lerobot-eval's --policy.extra_priors_path)")
     p.add_argument("--termination-threshold", type=float, default=None,
                    help="end a skill when the low level predicts fewer steps left than this (default: the "
                         "checkpoint's termination_threshold)")
@@ -46,10 +51,19 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("casil-rollout: --episodes must be >= 1")
     if args.episode_length is not None and args.episode_length < 1:
         raise SystemExit("casil-rollout: --episode-length must be >= 1")
+    if args.order and args.env != "kitchen":
+        raise SystemExit(f"casil-rollout: --order is for kitchen (the only env whose subtasks can be done in any "
+                         f"order), not {args.env}")
     if args.termination_threshold is not None and args.termination_threshold < 0:
         raise SystemExit("casil-rollout: --termination-threshold must be >= 0")
     policy, pre, post = load_policy(args.policy_path)
     policy.eval()
+    if args.extra_priors_path is not None:
+        from lerobot_casil.priors import read_priors_without_dataset
+
+        new_tasks = {t: s for t, s in read_priors_without_dataset(args.extra_priors_path).items() if t not in policy.tasks}
+        if new_tasks:
+            policy.add_tasks(new_tasks)
     if args.termination_threshold is not None:
         policy.config.termination_threshold = args.termination_threshold
     if args.recognise_when_lost:
@@ -61,6 +75,7 @@ def main(argv: list[str] | None = None) -> None:
         image_size=policy.config.image_features[image_keys[0]].shape[-1] if image_keys else args.video_size,
         **({} if args.episode_length is None else {"episode_length": args.episode_length}),
         action_noise=args.action_noise, push_prob=args.push_prob,  # the env config checks their ranges
+        **({"order": args.order} if args.order else {}),
     )
     env = env_cfg.make_one()
     # Validate the task and the commanded skills before any rollout (a clear error listing the known skills).
@@ -95,12 +110,16 @@ def main(argv: list[str] | None = None) -> None:
               f"({time.time() - t0:.0f} s)", flush=True)
     env.close()
     summary = {
-        "policy": str(args.policy_path), "env": args.env, "episodes": len(records), "first_seed": args.seed,
+        "policy": str(args.policy_path), "env": args.env, "order": args.order, "task": env.task,
+        "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "termination_threshold": policy.config.termination_threshold,
         "recognise_when_lost": policy.config.recognise_when_lost,
         "action_noise": args.action_noise, "push_prob": args.push_prob,
         "success_rate": float(np.mean([r["success"] for r in records])),
+        # skill choices (the episode's first included) that took the prior's next slot given the chain so far
+        "decisions": int(sum(r["decisions"] for r in records)),
+        "next_slot_decisions": int(sum(r["next_slot_decisions"] for r in records)),
     }
     if records[0]["subtasks_completed"] is not None:  # kitchen and maze count subtasks; fetch does not
         summary["mean_subtasks_completed"] = float(np.mean([r["subtasks_completed"] for r in records]))

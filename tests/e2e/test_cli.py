@@ -138,6 +138,21 @@ def test_eval_reports_a_success_rate(train_run, tmp_path):
     assert info["overall"]["n_episodes"] == 2
 
 
+def test_evaluation_without_videos_scores_the_same_episodes(train_run, tmp_path):
+    """The benchmark's video-free lerobot-eval (one in-process batch, recording on so nothing is rendered)
+    runs the same seeded episodes as LeRobot's default batches with videos: the same rewards and successes,
+    and it leaves no videos or recordings behind."""
+    from lerobot_casil.bench.runs import evaluate
+
+    ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
+    with_videos = evaluate(ckpt, "fetch", 3, 1000, tmp_path / "videos", "test", videos=True)
+    without = evaluate(ckpt, "fetch", 3, 1000, tmp_path / "plain", "test", videos=False)
+    for key in ("avg_sum_reward", "avg_max_reward", "pc_success", "n_episodes"):
+        assert without[key] == with_videos[key], key
+    assert any((tmp_path / "videos" / "videos").rglob("*.mp4"))
+    assert sorted(p.name for p in (tmp_path / "plain").iterdir()) == ["eval_info.json"]
+
+
 @pytest.mark.parametrize("policy_type", ["bc", "hbc"])
 def test_baseline_trains_and_resumes_through_the_cli(policy_type, fetch_dataset, tmp_path):
     """(lerobot-eval of both baselines' lerobot-train checkpoints: the benchmark tests, tests/e2e/test_benchmark.py.)"""

@@ -62,6 +62,14 @@ def test_rollout_follows_a_commanded_order_and_rejects_unknown_skills(checkpoint
     record = json.loads((tmp_path / "episode_0_skills.json").read_text())
     assert [s["text"] for s in record["switches"]][:2] == [priors[2], priors[0]]
     assert not list(tmp_path.glob("*.mp4"))
+    # The commanded detour is not the prior's next slot: its first two choices (slot 2 first, slot 0 second)
+    # are counted as off the prior; the decisions counted are the switches inside the prior's length.
+    assert record["decisions"] == sum(s["chain_position"] < len(priors) for s in record["switches"]) >= 2
+    assert record["next_slot_decisions"] <= record["decisions"] - 2
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert (summary["decisions"], summary["next_slot_decisions"]) == (record["decisions"], record["next_slot_decisions"])
+    with pytest.raises(SystemExit, match="--order is for kitchen"):
+        casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "o"), "--order", "0123"])
     with pytest.raises(ValueError, match="Unknown skill 'Dance.'.*Known skills"):
         casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"),
                        "--skill-order", "Dance."])
