@@ -108,6 +108,27 @@ def run_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args
     return cell
 
 
+def decision_cell(seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
+    """`casil-rollout` of the CasIL checkpoint on one order: how many of the generator's skill choices took the
+    prior's next slot given the chain it actually ran (the issue's rollout decision accuracy)."""
+    name = f"decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
+    path = args.work / "cells" / f"{name}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    out = args.work / "rollouts" / name
+    shutil.rmtree(out, ignore_errors=True)
+    log(f"{name}: casil-rollout of {args.decision_episodes} episodes")
+    run_cli([str(BIN / "casil-rollout"), "--policy.path", str(ckpt), "--env", "kitchen", "--order", order,
+             "--extra-priors-path", str(priors), "--episodes", str(args.decision_episodes), "--seed",
+             str(args.eval_seed), "--episode-length", str(EPISODE_LENGTH), "--no-video", "--out", str(out)],
+            args.work / "logs" / f"{name}.log", "prior_order_rollouts")  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    cell = {"seed": seed, "order": order, "held_out": order in HELD_OUT, "episodes": summary["episodes"],
+            "decisions": summary["decisions"], "next_slot_decisions": summary["next_slot_decisions"]}
+    path.write_text(json.dumps(cell, indent=2))
+    return cell
+
+
 def table(cells: list[dict], variants: list[str], seen: list[str]) -> list[str]:
     """Methods as rows; per group of orders the mean over seeds (each seed: the mean over the group's orders)."""
     groups = [("held-out orders (" + ", ".join(HELD_OUT) + ")", HELD_OUT), ("seen orders (" + ", ".join(seen) + ")", seen)]
@@ -142,6 +163,8 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per order")
     p.add_argument("--eval-seed", type=int, default=1000)
+    p.add_argument("--decision-episodes", type=int, default=20,
+                   help="casil-rollout episodes per order for CasIL's decision accuracy (0: skip)")
     p.add_argument("--seen-orders", nargs="+", default=["0123", "1032", "2301", "3120"])
     p.add_argument("--demos-per-order", type=int, default=5)
     args = p.parse_args(argv)
@@ -150,16 +173,19 @@ def main(argv=None) -> None:
 
     data = dataset(args.work / "train", orders_except(HELD_OUT), args.demos_per_order, seed=0)
     priors = held_out_priors(args.work / "held_out_priors")
-    cells = []
+    cells, decisions = [], []
     # Seed-major, so a stopped run leaves whole seeds of every method rather than all seeds of one.
     for seed in args.seeds:
         for variant in args.variants:
             ckpt = train(VARIANTS[variant][1], seed, data, args)
             for order in HELD_OUT + args.seen_orders:
                 cells.append(run_cell(variant, seed, order, ckpt, priors, args))
+                if variant == "casil" and args.decision_episodes > 0:
+                    decisions.append(decision_cell(seed, order, ckpt, priors, args))
 
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "prior_order_rollouts.json").write_text(json.dumps(cells, indent=2))
+    (args.out / "prior_order_rollouts.json").write_text(json.dumps({"evaluations": cells, "decisions": decisions},
+                                                                   indent=2))
     lines = [f"Made by `benchmarks/prior_order_rollouts.py {' '.join(sys.argv[1:] if argv is None else argv)}`; "
              f"{args.steps} training steps, {args.episodes} episodes per order from seed {args.eval_seed}.", "",
              *table(cells, args.variants, args.seen_orders), "", "Per order (mean over seeds):", "",
@@ -170,6 +196,19 @@ def main(argv=None) -> None:
             lines.append(f"| {VARIANTS[variant][0]} | {order} | {'yes' if order in HELD_OUT else 'no'} "
                          f"| {np.mean([c['ordered_subtasks'] for c in mine]):.2f} "
                          f"| {100 * np.mean([c['success'] for c in mine]):.0f} % | {len(mine)} |")
+    if decisions:
+        lines += ["", f"CasIL's skill choices in `casil-rollout` ({args.decision_episodes} episodes per order): the "
+                  "prior's next slot given the chain it ran (the episode's first choice included):", "",
+                  "| orders | seeds | decisions | next slot right (mean +- std over seeds) |", "|---|---|---|---|"]
+        for label, held in (("held out", True), ("seen", False)):
+            by_seed = {}
+            for d in decisions:
+                if d["held_out"] == held:
+                    by_seed.setdefault(d["seed"], []).append(d)
+            rates = [sum(d["next_slot_decisions"] for d in v) / max(1, sum(d["decisions"] for d in v))
+                     for v in by_seed.values()]
+            lines.append(f"| {label} | {len(rates)} | {sum(d['decisions'] for v in by_seed.values() for d in v)} "
+                         f"| {100 * np.mean(rates):.1f} +- {100 * np.std(rates):.1f} % |")
     (args.out / "prior_order_rollouts.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
