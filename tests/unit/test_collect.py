@@ -175,6 +175,17 @@ def test_kitchen_order_reaches_the_subtasks_in_the_commanded_order(commanded, cr
     assert total == info["subtasks_in_order"] == credit and info["is_success"] == (credit == 4)
 
 
+@pytest.mark.parametrize("order", ["0213", "0123", "2013", "3210"])
+def test_kitchen_order_survives_the_command_line(order):
+    """`lerobot-eval --env.order=0213`: draccus reads the value as YAML, where a leading 0 makes it octal
+    (0213 -> 139); the env config still gets the order it was given."""
+    import draccus
+
+    from lerobot_casil.bench.envs.configs import CasILKitchenEnv
+
+    assert draccus.parse(CasILKitchenEnv, args=[f"--order={order}"]).order == order
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -185,6 +185,13 @@ class CasILKitchenEnv(_CasILEnvConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        self.order = str(self.order)
+        if self.order.isdigit() and sorted(self.order) != list("0123"):
+            # draccus reads a command-line value as YAML 1.1, where digits with a leading 0 are an octal number:
+            # `--env.order=0213` arrives as "139". Orders are digits 0-3, so the octal spelling gives it back.
+            as_octal = format(int(self.order), "o").zfill(4)
+            if sorted(as_octal) == list("0123"):
+                self.order = as_octal
         if self.order and sorted(self.order) != list("0123"):
             raise ValueError(f"order lists each subtask digit 0-3 once (e.g. '2013'), got {self.order!r}")
 
