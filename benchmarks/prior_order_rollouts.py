@@ -111,7 +111,7 @@ def run_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args
 def decision_cell(seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
     """`casil-rollout` of the CasIL checkpoint on one order: how many of the generator's skill choices took the
     prior's next slot given the chain it actually ran (the issue's rollout decision accuracy)."""
-    name = f"decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
+    name = f"slot_decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
     path = args.work / "cells" / f"{name}.json"
     if path.is_file():
         return json.loads(path.read_text())
@@ -124,7 +124,8 @@ def decision_cell(seed: int, order: str, ckpt: Path, priors: Path, args) -> dict
             args.work / "logs" / f"{name}.log", "prior_order_rollouts")  # fmt: skip
     summary = json.loads((out / "summary.json").read_text())
     cell = {"seed": seed, "order": order, "held_out": order in HELD_OUT, "episodes": summary["episodes"],
-            "decisions": summary["decisions"], "next_slot_decisions": summary["next_slot_decisions"]}
+            **{k: summary[k] for k in ("decisions", "next_slot_decisions", "on_track_decisions",
+                                       "on_track_next_slot_decisions")}}
     path.write_text(json.dumps(cell, indent=2))
     return cell
 
@@ -198,17 +199,22 @@ def main(argv=None) -> None:
                          f"| {100 * np.mean([c['success'] for c in mine]):.0f} % | {len(mine)} |")
     if decisions:
         lines += ["", f"CasIL's skill choices in `casil-rollout` ({args.decision_episodes} episodes per order): the "
-                  "prior's next slot given the chain it ran (the episode's first choice included):", "",
-                  "| orders | seeds | decisions | next slot right (mean +- std over seeds) |", "|---|---|---|---|"]
+                  "prior's next slot given the chain it ran (the episode's first choice included); 'on track': "
+                  "the choices made with every earlier skill's subtask done in the commanded order.", "",
+                  "| orders | seeds | choices | next slot (mean +- std over seeds) | on-track choices "
+                  "| next slot when on track |", "|---|---|---|---|---|---|"]
         for label, held in (("held out", True), ("seen", False)):
             by_seed = {}
             for d in decisions:
                 if d["held_out"] == held:
                     by_seed.setdefault(d["seed"], []).append(d)
-            rates = [sum(d["next_slot_decisions"] for d in v) / max(1, sum(d["decisions"] for d in v))
-                     for v in by_seed.values()]
-            lines.append(f"| {label} | {len(rates)} | {sum(d['decisions'] for v in by_seed.values() for d in v)} "
-                         f"| {100 * np.mean(rates):.1f} +- {100 * np.std(rates):.1f} % |")
+            cols = []
+            for total, right in (("decisions", "next_slot_decisions"),
+                                 ("on_track_decisions", "on_track_next_slot_decisions")):
+                rates = [sum(d[right] for d in v) / max(1, sum(d[total] for d in v)) for v in by_seed.values()]
+                cols += [str(sum(d[total] for v in by_seed.values() for d in v)),
+                         f"{100 * np.mean(rates):.1f} +- {100 * np.std(rates):.1f} %"]
+            lines.append(f"| {label} | {len(by_seed)} | " + " | ".join(cols) + " |")
     (args.out / "prior_order_rollouts.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -7,7 +7,8 @@
 For every episode it writes `episode_<i>.mp4` (unless `--no-video`): each frame carries the active skill's text
 and a timeline bar of the skills so far (one colour per skill of the prior), and `episode_<i>_skills.json`:
 the skill switches (step, `skill_index` in the prior, `chain_position` = how many skills ran before it, text),
-how many of its skill choices took the prior's next slot (`next_slot_decisions` of `decisions`), success, subtasks completed and, for kitchen, the order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
+how many of its skill choices took the prior's next slot (`next_slot_decisions` of `decisions`; also counted
+over the choices made with every earlier skill's subtask done, `on_track_*`), success, subtasks completed and, for kitchen, the order in which the subtasks were actually completed. `summary.json` / `summary.md` give the success rate, the
 mean subtasks completed and, with `--skill-order`, how often the completed subtasks followed the commanded
 order. Evaluation seeds start at `--seed` (1000, as lerobot-eval). The policy's pre/post-processors come from
 the checkpoint folder (lerobot-train saves them there).
@@ -75,6 +76,9 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
     task = env.task
     frames, positions, switches, last = [], [], [], None
     total_reward, terminated, truncated, step = 0.0, False, False, 0
+    # Subtasks done so far (kitchen and maze; kitchen with a commanded order: only those done in that order).
+    ordered = getattr(env, "order", None) is not None
+    done = info.get("subtasks_in_order" if ordered else "subtasks_completed")
     prior = policy.config.task_priors[task]  # the policy looks its task up by this same string
     while not (terminated or truncated):
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [task]})
@@ -83,21 +87,27 @@ def run_episode(policy, pre, post, env, seed: int, skill_order: list[str], video
         index = prior.index(skill["text"])  # which skill of the prior (not how many skills ran before it)
         if (skill["position"], skill["option"]) != last:
             switches.append({"step": step, "skill_index": index, "chain_position": skill["position"],
-                             "text": skill["text"]})
+                             "text": skill["text"], "subtasks_done": done})
             last = (skill["position"], skill["option"])
         positions.append(index)
         if video:
             frames.append(overlay(env.render(), skill["text"], positions, env._max_episode_steps, len(prior)))
         obs, reward, terminated, truncated, info = env.step(action.numpy()[0])
         total_reward += float(reward)
+        done = info.get("subtasks_in_order" if ordered else "subtasks_completed")
         step += 1
     # A decision takes the prior's next slot when the k-th skill run is the prior's k-th (the chain so far is
     # what the generator reads); choices past the end of the prior are not counted.
+    # "On track": every skill run before it did its subtask (k subtasks done at the k-th choice), so the prior's
+    # next slot is also what the state asks for; elsewhere re-running an undone skill can be the sensible choice.
     decisions = [s for s in switches if s["chain_position"] < len(prior)]
+    on_track = [s for s in decisions if s["subtasks_done"] is not None and s["subtasks_done"] == s["chain_position"]]
     record = {"seed": seed, "steps": step, "success": bool(info.get("is_success", False)),
               "subtasks_completed": info.get("subtasks_completed"), "sum_reward": total_reward,
               "skill_order": skill_order, "switches": switches, "decisions": len(decisions),
-              "next_slot_decisions": sum(s["skill_index"] == s["chain_position"] for s in decisions)}
+              "next_slot_decisions": sum(s["skill_index"] == s["chain_position"] for s in decisions),
+              "on_track_decisions": len(on_track),
+              "on_track_next_slot_decisions": sum(s["skill_index"] == s["chain_position"] for s in on_track)}
     if hasattr(env, "completed"):
         record["completed_subtasks"] = list(env.completed)
     return record, frames

@@ -120,6 +120,9 @@ def main(argv: list[str] | None = None) -> None:
         # skill choices (the episode's first included) that took the prior's next slot given the chain so far
         "decisions": int(sum(r["decisions"] for r in records)),
         "next_slot_decisions": int(sum(r["next_slot_decisions"] for r in records)),
+        # the same over choices made with every earlier skill's subtask done (kitchen and maze)
+        "on_track_decisions": int(sum(r["on_track_decisions"] for r in records)),
+        "on_track_next_slot_decisions": int(sum(r["on_track_next_slot_decisions"] for r in records)),
     }
     if records[0]["subtasks_completed"] is not None:  # kitchen and maze count subtasks; fetch does not
         summary["mean_subtasks_completed"] = float(np.mean([r["subtasks_completed"] for r in records]))

@@ -66,6 +66,7 @@ def test_rollout_follows_a_commanded_order_and_rejects_unknown_skills(checkpoint
     # are counted as off the prior; the decisions counted are the switches inside the prior's length.
     assert record["decisions"] == sum(s["chain_position"] < len(priors) for s in record["switches"]) >= 2
     assert record["next_slot_decisions"] <= record["decisions"] - 2
+    assert record["on_track_decisions"] == 0  # fetch counts no subtasks, so no choice is known to be on track
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert (summary["decisions"], summary["next_slot_decisions"]) == (record["decisions"], record["next_slot_decisions"])
     with pytest.raises(SystemExit, match="--order is for kitchen"):
