@@ -49,7 +49,10 @@ VARIANTS = {
     "casil_wo_cognition": ("CasIL w/o Cognition", "casil_wo_cognition", []),
     "bc": ("BC (goal text)", "bc", []),
     "hbc": ("H-BC (goal text)", "hbc", []),
+    # the dataset's subtask rows are the expert's true phases (written by the decision report's collection)
+    "casil_oracle": ("CasIL, the expert's true phases as labels (upper bound, not a method)", "casil_oracle", []),
 }
+DEFAULT_VARIANTS = ["casil", "casil_commanded", "casil_wo_cognition", "bc", "hbc"]
 EPISODE_LENGTH = 360
 
 
@@ -108,10 +111,10 @@ def run_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args
     return cell
 
 
-def decision_cell(seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
-    """`casil-rollout` of the CasIL checkpoint on one order: how many of the generator's skill choices took the
+def decision_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
+    """`casil-rollout` of a CasIL checkpoint on one order: how many of the generator's skill choices took the
     prior's next slot given the chain it actually ran (the issue's rollout decision accuracy)."""
-    name = f"slot_decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
+    name = f"{variant}_slot_decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
     path = args.work / "cells" / f"{name}.json"
     if path.is_file():
         return json.loads(path.read_text())
@@ -123,7 +126,8 @@ def decision_cell(seed: int, order: str, ckpt: Path, priors: Path, args) -> dict
              str(args.eval_seed), "--episode-length", str(EPISODE_LENGTH), "--no-video", "--out", str(out)],
             args.work / "logs" / f"{name}.log", "prior_order_rollouts")  # fmt: skip
     summary = json.loads((out / "summary.json").read_text())
-    cell = {"seed": seed, "order": order, "held_out": order in HELD_OUT, "episodes": summary["episodes"],
+    cell = {"variant": variant, "seed": seed, "order": order, "held_out": order in HELD_OUT,
+            "episodes": summary["episodes"],
             **{k: summary[k] for k in ("decisions", "next_slot_decisions", "on_track_decisions",
                                        "on_track_next_slot_decisions")}}
     path.write_text(json.dumps(cell, indent=2))
@@ -159,7 +163,7 @@ def main(argv=None) -> None:
     p.add_argument("--work", type=Path, default=Path("outputs/prior_order"),
                    help="shared with prior_order_report.py: its train/ dataset is reused")
     p.add_argument("--out", type=Path, default=Path("results/prior_order_rollouts"))
-    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=list(VARIANTS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1000], help="training seeds")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per order")
@@ -181,8 +185,8 @@ def main(argv=None) -> None:
             ckpt = train(VARIANTS[variant][1], seed, data, args)
             for order in HELD_OUT + args.seen_orders:
                 cells.append(run_cell(variant, seed, order, ckpt, priors, args))
-                if variant == "casil" and args.decision_episodes > 0:
-                    decisions.append(decision_cell(seed, order, ckpt, priors, args))
+                if variant in ("casil", "casil_oracle") and args.decision_episodes > 0:
+                    decisions.append(decision_cell(variant, seed, order, ckpt, priors, args))
 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "prior_order_rollouts.json").write_text(json.dumps({"evaluations": cells, "decisions": decisions},
@@ -201,12 +205,13 @@ def main(argv=None) -> None:
         lines += ["", f"CasIL's skill choices in `casil-rollout` ({args.decision_episodes} episodes per order): the "
                   "prior's next slot given the chain it ran (the episode's first choice included); 'on track': "
                   "the choices made with every earlier skill's subtask done in the commanded order.", "",
-                  "| orders | seeds | choices | next slot (mean +- std over seeds) | on-track choices "
-                  "| next slot when on track |", "|---|---|---|---|---|---|"]
-        for label, held in (("held out", True), ("seen", False)):
+                  "| method | orders | seeds | choices | next slot (mean +- std over seeds) | on-track choices "
+                  "| next slot when on track |", "|---|---|---|---|---|---|---|"]
+        for (variant, label, held) in [(v, lab, h) for v in dict.fromkeys(d["variant"] for d in decisions)
+                                       for lab, h in (("held out", True), ("seen", False))]:
             by_seed = {}
             for d in decisions:
-                if d["held_out"] == held:
+                if d["held_out"] == held and d["variant"] == variant:
                     by_seed.setdefault(d["seed"], []).append(d)
             cols = []
             for total, right in (("decisions", "next_slot_decisions"),
@@ -214,7 +219,7 @@ def main(argv=None) -> None:
                 rates = [sum(d[right] for d in v) / max(1, sum(d[total] for d in v)) for v in by_seed.values()]
                 cols += [str(sum(d[total] for v in by_seed.values() for d in v)),
                          f"{100 * np.mean(rates):.1f} +- {100 * np.std(rates):.1f} %"]
-            lines.append(f"| {label} | {len(by_seed)} | " + " | ".join(cols) + " |")
+            lines.append(f"| {VARIANTS[variant][0]} | {label} | {len(by_seed)} | " + " | ".join(cols) + " |")
     (args.out / "prior_order_rollouts.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -18,8 +18,14 @@ robot's own state, evaluated with `--env.obs_type=pixels_robot_state`. `--pertur
 and random pushes (`EVAL_PERTURBATION`); fetch needs it to tell methods apart. Each cell also records the
 training samples/s and data share (from lerobot-train's log), wall times and the training run's peak RSS.
 
+Learning curves (`--curve-every N`): training saves a checkpoint every N steps and each one is scored by
+`lerobot-eval` on the same episodes; the cell keeps the curve and its plateau step (the first checkpoint within
+`PLATEAU_*_TOLERANCE` of the curve's best), and the outputs add a curve table and `learning_curves.png`.
+
 Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
-seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
+seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). A cell whose
+training was interrupted after a checkpoint continues it (`lerobot-train --resume=true` from the run's last
+checkpoint), and checkpoints already scored are not scored again. Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
 and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
@@ -139,6 +145,8 @@ def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
     name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
     if method == "option_gail":
         name += f"__{args.option_gail_env_steps}envsteps"
+    if args.curve_every:
+        name += f"__curve{args.curve_every}"
     if args.observations == "camera":
         name += f"__camera{args.image_size}"
     return name + ("__perturbed" if args.perturb else "")
@@ -162,31 +170,41 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         train_s, train_stats = record["train_s"], record["stats"]
         train_log = (logs / f"{name}.train.log").read_text()
     else:
-        shutil.rmtree(run_dir, ignore_errors=True)
-        for stale in (args.work / "evals").glob(f"{name}__*"):  # scores of an earlier run's checkpoints
-            shutil.rmtree(stale, ignore_errors=True)
-        run_dir.parent.mkdir(parents=True, exist_ok=True)
-        log(f"{name}: training {args.steps} steps")
-        t0 = time.perf_counter()
         train_stats = {}
-        train_log = run_cli(
-            [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
-             f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
-             f"--save_freq={args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS],
-            logs / f"{name}.train.log",
-            "benchmark",
-            stats=train_stats,
-        )
+        last = run_dir / "checkpoints" / "last"
+        t0 = time.perf_counter()
+        if (last / "training_state").is_dir() and (last / "pretrained_model" / "train_config.json").is_file():
+            # An interrupted training: lerobot-train continues from its last checkpoint (same data order,
+            # optimizer and RNG state), so the scores of the checkpoints it already wrote stay valid.
+            log(f"{name}: resuming the interrupted training from {last.resolve().name}")
+            cmd = [str(BIN / "lerobot-train"), f"--config_path={last / 'pretrained_model' / 'train_config.json'}",
+                   "--resume=true"]
+        else:
+            shutil.rmtree(run_dir, ignore_errors=True)
+            for stale in (args.work / "evals").glob(f"{name}__*"):  # scores of an earlier run's checkpoints
+                shutil.rmtree(stale, ignore_errors=True)
+            run_dir.parent.mkdir(parents=True, exist_ok=True)
+            log(f"{name}: training {args.steps} steps")
+            cmd = [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
+                   f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
+                   f"--save_freq={args.curve_every or args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS]
+        train_log = run_cli(cmd, logs / f"{name}.train.log", "benchmark", stats=train_stats)
         train_s = time.perf_counter() - t0
         trained.write_text(json.dumps({"train_s": train_s, "stats": train_stats}))
     online = option_gail(ckpt, env, name, args) if method == "option_gail" else {}
     ckpt = Path(online.get("checkpoint", ckpt))
     log(f"{name}: evaluating {args.eval_episodes} episodes")
     t0 = time.perf_counter()
-    overall = online.pop("overall", None) or evaluate(ckpt, env, args.eval_episodes, args.eval_seed,
-                                                      args.work / "evals" / name, "benchmark",
-                                                      eval_env_args(camera_size(args), args.perturb),
-                                                      videos=args.observations == "camera")  # fmt: skip
+    curve = learning_curve(run_dir, env, name, args) if args.curve_every and method != "option_gail" else None
+    if "overall" in online:
+        overall = online.pop("overall")
+    elif curve:
+        overall = curve[-1].pop("overall")  # the finished run's checkpoint is the curve's last point
+    else:
+        overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, args.work / "evals" / name, "benchmark",
+                           eval_env_args(camera_size(args), args.perturb), videos=args.observations == "camera")
+    for point in curve or []:
+        point.pop("overall", None)
     result = {
         "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
         "success": overall["pc_success"] / 100.0,
@@ -197,6 +215,7 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         **({"train_peak_rss_mb": train_stats["peak_rss_mb"]} if "peak_rss_mb" in train_stats else {}),
         **training_rates(train_log),
         **{k: v for k, v in online.items() if k != "checkpoint"},
+        **({"curve": curve, "plateau_step": plateau_step(curve, env)} if curve else {}),
     }
     if not args.keep_checkpoints:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
@@ -208,6 +227,41 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     subtasks = "" if result["subtasks"] is None else f", subtasks {result['subtasks']:.2f}"
     log(f"{name}: success {100 * result['success']:.1f} %{subtasks}, train {train_s / 60:.1f} min")
     return result
+
+
+def learning_curve(run_dir: Path, env: str, name: str, args) -> list[dict]:
+    """lerobot-eval of every checkpoint a `--curve-every` training saved (each score cached in
+    `<work>/evals/<cell>__<step>`, so a resumed cell scores only new checkpoints): [{steps, success, subtasks,
+    overall}], in training order; the last entry is the finished run's."""
+    curve = []
+    numbered = sorted(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+    for folder in numbered:
+        scored = args.work / "evals" / f"{name}__{folder.name}"
+        if (scored / "eval_info.json").is_file():  # a checkpoint never changes once written: keep its score
+            overall = json.loads((scored / "eval_info.json").read_text())["overall"]
+        else:
+            log(f"{name}: evaluating the step-{int(folder.name)} checkpoint")
+            overall = evaluate(folder / "pretrained_model", env, args.eval_episodes, args.eval_seed, scored,
+                               "benchmark", eval_env_args(camera_size(args), args.perturb),
+                               videos=args.observations == "camera")  # fmt: skip
+        curve.append({"steps": int(folder.name), "success": overall["pc_success"] / 100.0,
+                      "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None, "overall": overall})
+    return curve
+
+
+# A curve has reached its plateau at the first checkpoint within this much of the curve's best value: about
+# one standard error of 50 evaluation episodes (success), or a tenth of a subtask (kitchen, maze).
+PLATEAU_SUCCESS_TOLERANCE = 0.05
+PLATEAU_SUBTASK_TOLERANCE = 0.1
+
+
+def plateau_step(curve: list[dict], env: str) -> int:
+    """The first checkpoint step whose score is within tolerance of the curve's best: subtasks where the env
+    counts them (success is near 0 on kitchen), else success."""
+    key, tolerance = (("subtasks", PLATEAU_SUBTASK_TOLERANCE) if env in SUBTASK_ENVS
+                      else ("success", PLATEAU_SUCCESS_TOLERANCE))
+    best = max(p[key] for p in curve)
+    return next(p["steps"] for p in curve if p[key] >= best - tolerance)
 
 
 def option_gail(start: Path, env: str, name: str, args) -> dict:
@@ -243,6 +297,22 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
             "option_gail_s": progress[-1]["wall_s"], "option_gail_call_s": seconds, "curve": curve}
 
 
+def mean_curve(group: list[dict], env: str) -> dict:
+    """{curve, plateau_step} averaged over a row's seeds (at the steps every seed's curve has), or {}."""
+    if not all("curve" in c for c in group):
+        return {}
+    steps = sorted(set.intersection(*({p["steps"] for p in c["curve"]} for c in group)))
+    curve = []
+    for step in steps:
+        at = [next(p for p in c["curve"] if p["steps"] == step) for c in group]
+        success = np.array([p["success"] for p in at])
+        sub = None if at[0]["subtasks"] is None else np.array([p["subtasks"] for p in at])
+        curve.append({"steps": step, "success": float(success.mean()), "success_std": float(success.std()),
+                      "subtasks": None if sub is None else float(sub.mean()),
+                      "subtasks_std": None if sub is None else float(sub.std())})
+    return {"curve": curve, "plateau_step": plateau_step(curve, env)}
+
+
 def summarize(cells: list[dict], args) -> dict:
     table = {}
     for c in cells:
@@ -259,8 +329,53 @@ def summarize(cells: list[dict], args) -> dict:
                     "eval_min_mean": float(np.mean([c["eval_s"] for c in group]) / 60),
                     # cells cached before these were recorded have none
                     **{key: float(np.mean(v)) for key in ("samples_per_s", "data_share", "train_peak_rss_mb")
-                       if len(v := [c[key] for c in group if key in c]) == len(group)}})
+                       if len(v := [c[key] for c in group if key in c]) == len(group)},
+                    **mean_curve(group, env)})
     return out
+
+
+def curve_table(rows: list[dict]) -> list[str]:
+    """Learning curves (mean over seeds at each saved step) and each row's plateau step."""
+    lines = ["", "Learning curves (`--curve-every`): success % (subtasks of 4) at each saved checkpoint, mean over "
+             f"seeds; plateau: the first step within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
+             f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best.", "",
+             "| method | env | demos | seeds | plateau step | curve (step: score) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        if "curve" not in r:
+            continue
+        points = "; ".join(f"{p['steps']}: {100 * p['success']:.0f}" + ("" if p["subtasks"] is None else
+                           f" ({p['subtasks']:.2f})") for p in r["curve"])  # fmt: skip
+        lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | {r['seeds']} | "
+                     f"{r['plateau_step']} | {points} |")
+    return lines
+
+
+def plot_curves(rows: list[dict], path: Path) -> None:
+    """One panel per (env, demos): each method's mean score over seeds against training steps, +- std."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r["env"], r["demos"]) for r in rows if "curve" in r})
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
+    for ax, (env, demos) in zip(axes[0], panels, strict=True):
+        subtasks = env in SUBTASK_ENVS
+        for r in rows:
+            if "curve" not in r or (r["env"], r["demos"]) != (env, demos):
+                continue
+            x = [p["steps"] for p in r["curve"]]
+            y = np.array([p["subtasks"] if subtasks else 100 * p["success"] for p in r["curve"]])
+            err = np.array([p["subtasks_std"] if subtasks else 100 * p["success_std"] for p in r["curve"]])
+            ax.plot(x, y, marker="o", label=METHODS[r["method"]][0])
+            ax.fill_between(x, y - err, y + err, alpha=0.15)
+        ax.set_title(f"{env}, {demos} demos")
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("subtasks completed (of 4)" if subtasks else "success (%)")
+    axes[0, -1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def write_outputs(rows: list[dict], args) -> None:
@@ -317,6 +432,9 @@ def write_outputs(rows: list[dict], args) -> None:
                 f"{r['train_min_mean']:.1f}", f"{r['eval_min_mean']:.1f}",
                 f"{r['train_peak_rss_mb']:.0f}" if "train_peak_rss_mb" in r else "-"]
         lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | " + " | ".join(cost) + " |")
+    if any("curve" in r for r in rows):
+        lines += curve_table(rows)
+        plot_curves(rows, args.out / "learning_curves.png")
     (args.out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -359,9 +477,14 @@ def main(argv=None):
                    help="state: robot + object state; camera: one video camera + the robot's own state")
     p.add_argument("--image-size", type=int, default=64, help="camera pixels (square), with --observations camera")
     p.add_argument("--perturb", action="store_true", help="evaluate with action noise and random pushes")
+    p.add_argument("--curve-every", type=int, default=0,
+                   help="save a checkpoint every N training steps and score each with lerobot-eval: a learning "
+                        "curve per cell (learning_curves.png, the plateau step in results.md); 0: only the last")
     p.add_argument("--option-gail-env-steps", type=int, default=100_000,
                    help="online env steps of the option_gail method (after its H-BC training)")
     args = p.parse_args(argv)
+    if args.curve_every < 0:
+        p.error("--curve-every must be >= 0")
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what made the tables, written beside them
     quiet_library_output(log)
     defaults = PRESETS[args.preset or "quick"]

@@ -2,6 +2,7 @@
 resumability, and Option-GAIL's CLI resuming a run the benchmark started."""
 
 import json
+import shutil
 
 import lerobot_casil.bench.benchmark as bench
 import lerobot_casil.bench.runs as bench_runs
@@ -99,3 +100,46 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
     resumed = json.loads(cell.read_text())
     assert resumed["env_steps"] == lines[-1]["env_steps"] and resumed["train_s"] == result["train_s"]
     assert [c["env_steps"] for c in resumed["curve"]][:len(result["curve"])] == [c["env_steps"] for c in result["curve"]]
+
+
+def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resumes(tmp_path, monkeypatch):
+    """`--curve-every 1 --steps 2`: both checkpoints scored by lerobot-eval, the cell's score is the last
+    one's, the curve table and plot are written. Then the training is cut after its first checkpoint: a rerun
+    continues it with lerobot-train --resume (not from scratch) and scores only the new checkpoint."""
+    import os
+
+    work = tmp_path / "work"
+    args = ["--methods", "bc", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2", "--curve-every",
+            "1", "--eval-episodes", "2", "--keep-checkpoints", "--work", str(work), "--out", str(tmp_path / "out")]
+    bench.main(args)
+    (cell,) = (work / "cells").glob("*.json")
+    assert cell.name.endswith("__curve1.json")
+    result = json.loads(cell.read_text())
+    assert [p["steps"] for p in result["curve"]] == [1, 2] and result["plateau_step"] in (1, 2)
+    assert result["success"] == result["curve"][-1]["success"]
+    assert "Learning curves" in (tmp_path / "out" / "results.md").read_text()
+    assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0
+
+    name = cell.stem
+    checkpoints = work / "runs" / name / "checkpoints"
+    cell.unlink()
+    (work / "runs" / name / bench.TRAINED).unlink()
+    shutil.rmtree(checkpoints / "000002")
+    shutil.rmtree(work / "evals" / f"{name}__000002")
+    (checkpoints / "last").unlink()
+    os.symlink("000001", checkpoints / "last")
+    calls = []
+    real_run_cli = bench.run_cli
+
+    def recording_run_cli(cmd, log, tag, **kw):
+        calls.append([str(c) for c in cmd])
+        return real_run_cli(cmd, log, tag, **kw)
+
+    monkeypatch.setattr(bench, "run_cli", recording_run_cli)
+    monkeypatch.setattr(bench_runs, "run_cli", recording_run_cli)
+    bench.main(args)
+    (train,) = [c for c in calls if c[0].endswith("lerobot-train")]
+    assert "--resume=true" in train
+    evals = [c for c in calls if c[0].endswith("lerobot-eval")]
+    assert len(evals) == 1 and any("000002" in a for a in evals[0])
+    assert [p["steps"] for p in json.loads(cell.read_text())["curve"]] == [1, 2]
