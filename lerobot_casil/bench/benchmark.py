@@ -215,7 +215,7 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
         **({"train_peak_rss_mb": train_stats["peak_rss_mb"]} if "peak_rss_mb" in train_stats else {}),
         **training_rates(train_log),
         **{k: v for k, v in online.items() if k != "checkpoint"},
-        **({"curve": curve, "plateau_step": plateau_step(curve, env)} if curve else {}),
+        **({"training_curve": curve, "plateau_step": plateau_step(curve, env)} if curve else {}),
     }
     if not args.keep_checkpoints:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
@@ -298,19 +298,19 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
 
 
 def mean_curve(group: list[dict], env: str) -> dict:
-    """{curve, plateau_step} averaged over a row's seeds (at the steps every seed's curve has), or {}."""
-    if not all("curve" in c for c in group):
+    """{training_curve, plateau_step} averaged over a row's seeds (at the steps every seed's curve has), or {}."""
+    if not all("training_curve" in c for c in group):
         return {}
-    steps = sorted(set.intersection(*({p["steps"] for p in c["curve"]} for c in group)))
+    steps = sorted(set.intersection(*({p["steps"] for p in c["training_curve"]} for c in group)))
     curve = []
     for step in steps:
-        at = [next(p for p in c["curve"] if p["steps"] == step) for c in group]
+        at = [next(p for p in c["training_curve"] if p["steps"] == step) for c in group]
         success = np.array([p["success"] for p in at])
         sub = None if at[0]["subtasks"] is None else np.array([p["subtasks"] for p in at])
         curve.append({"steps": step, "success": float(success.mean()), "success_std": float(success.std()),
                       "subtasks": None if sub is None else float(sub.mean()),
                       "subtasks_std": None if sub is None else float(sub.std())})
-    return {"curve": curve, "plateau_step": plateau_step(curve, env)}
+    return {"training_curve": curve, "plateau_step": plateau_step(curve, env)}
 
 
 def summarize(cells: list[dict], args) -> dict:
@@ -341,10 +341,10 @@ def curve_table(rows: list[dict]) -> list[str]:
              f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best.", "",
              "| method | env | demos | seeds | plateau step | curve (step: score) |", "|---|---|---|---|---|---|"]
     for r in rows:
-        if "curve" not in r:
+        if "training_curve" not in r:
             continue
         points = "; ".join(f"{p['steps']}: {100 * p['success']:.0f}" + ("" if p["subtasks"] is None else
-                           f" ({p['subtasks']:.2f})") for p in r["curve"])  # fmt: skip
+                           f" ({p['subtasks']:.2f})") for p in r["training_curve"])  # fmt: skip
         lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | {r['seeds']} | "
                      f"{r['plateau_step']} | {points} |")
     return lines
@@ -357,16 +357,17 @@ def plot_curves(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(r["env"], r["demos"]) for r in rows if "curve" in r})
+    panels = sorted({(r["env"], r["demos"]) for r in rows if "training_curve" in r})
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
     for ax, (env, demos) in zip(axes[0], panels, strict=True):
         subtasks = env in SUBTASK_ENVS
         for r in rows:
-            if "curve" not in r or (r["env"], r["demos"]) != (env, demos):
+            if "training_curve" not in r or (r["env"], r["demos"]) != (env, demos):
                 continue
-            x = [p["steps"] for p in r["curve"]]
-            y = np.array([p["subtasks"] if subtasks else 100 * p["success"] for p in r["curve"]])
-            err = np.array([p["subtasks_std"] if subtasks else 100 * p["success_std"] for p in r["curve"]])
+            curve = r["training_curve"]
+            x = [p["steps"] for p in curve]
+            y = np.array([p["subtasks"] if subtasks else 100 * p["success"] for p in curve])
+            err = np.array([p["subtasks_std"] if subtasks else 100 * p["success_std"] for p in curve])
             ax.plot(x, y, marker="o", label=METHODS[r["method"]][0])
             ax.fill_between(x, y - err, y + err, alpha=0.15)
         ax.set_title(f"{env}, {demos} demos")
@@ -432,7 +433,7 @@ def write_outputs(rows: list[dict], args) -> None:
                 f"{r['train_min_mean']:.1f}", f"{r['eval_min_mean']:.1f}",
                 f"{r['train_peak_rss_mb']:.0f}" if "train_peak_rss_mb" in r else "-"]
         lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | " + " | ".join(cost) + " |")
-    if any("curve" in r for r in rows):
+    if any("training_curve" in r for r in rows):
         lines += curve_table(rows)
         plot_curves(rows, args.out / "learning_curves.png")
     (args.out / "results.md").write_text("\n".join(lines) + "\n")

@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
               f"({time.time() - t0:.0f} s)", flush=True)
     env.close()
     summary = {
-        "policy": str(args.policy_path), "env": args.env, "order": args.order, "task": env.task,
+        "policy": str(args.policy_path), "env": args.env, "env_order": args.order, "task": env.task,
         "episodes": len(records), "first_seed": args.seed,
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "termination_threshold": policy.config.termination_threshold,

@@ -115,8 +115,8 @@ def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resu
     (cell,) = (work / "cells").glob("*.json")
     assert cell.name.endswith("__curve1.json")
     result = json.loads(cell.read_text())
-    assert [p["steps"] for p in result["curve"]] == [1, 2] and result["plateau_step"] in (1, 2)
-    assert result["success"] == result["curve"][-1]["success"]
+    assert [p["steps"] for p in result["training_curve"]] == [1, 2] and result["plateau_step"] in (1, 2)
+    assert result["success"] == result["training_curve"][-1]["success"]
     assert "Learning curves" in (tmp_path / "out" / "results.md").read_text()
     assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0
 
@@ -142,4 +142,4 @@ def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resu
     assert "--resume=true" in train
     evals = [c for c in calls if c[0].endswith("lerobot-eval")]
     assert len(evals) == 1 and any("000002" in a for a in evals[0])
-    assert [p["steps"] for p in json.loads(cell.read_text())["curve"]] == [1, 2]
+    assert [p["steps"] for p in json.loads(cell.read_text())["training_curve"]] == [1, 2]

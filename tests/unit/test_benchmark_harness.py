@@ -14,12 +14,12 @@ def test_eval_env_args_match_the_recorded_observations():
 
 
 def test_cell_names_keep_old_cells_and_separate_new_settings():
-    base = dict(steps=1500, eval_episodes=50, observations="state", image_size=64, perturb=False)
+    base = dict(steps=1500, eval_episodes=50, observations="state", image_size=64, perturb=False, curve_every=0)
     assert cell_name("bc", "fetch", 50, 1000, SimpleNamespace(**base)) == "bc__fetch__50demos__seed1000__1500steps__50eval"
     names = {cell_name("bc", "fetch", 50, 1000, SimpleNamespace(**{**base, **change}))
              for change in ({}, {"perturb": True}, {"observations": "camera"}, {"observations": "camera", "image_size": 96},
-                            {"observations": "camera", "perturb": True})}
-    assert len(names) == 5
+                            {"observations": "camera", "perturb": True}, {"curve_every": 500})}
+    assert len(names) == 6
 
 
 def test_training_rates_skip_the_first_window_and_take_medians():
