@@ -229,6 +229,17 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     return result
 
 
+def checkpoint_score(ckpt: Path, env: str, scored: Path, message: str | None, args) -> dict:
+    """lerobot-eval's `overall` metrics of a saved checkpoint, kept in `scored`: a checkpoint never changes once
+    written, so a score already there is reused."""
+    if (scored / "eval_info.json").is_file():
+        return json.loads((scored / "eval_info.json").read_text())["overall"]
+    if message:
+        log(message)
+    return evaluate(ckpt, env, args.eval_episodes, args.eval_seed, scored, "benchmark",
+                    eval_env_args(camera_size(args), args.perturb), videos=args.observations == "camera")
+
+
 def learning_curve(run_dir: Path, env: str, name: str, args) -> list[dict]:
     """lerobot-eval of every checkpoint a `--curve-every` training saved (each score cached in
     `<work>/evals/<cell>__<step>`, so a resumed cell scores only new checkpoints): [{steps, success, subtasks,
@@ -236,14 +247,8 @@ def learning_curve(run_dir: Path, env: str, name: str, args) -> list[dict]:
     curve = []
     numbered = sorted(p for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
     for folder in numbered:
-        scored = args.work / "evals" / f"{name}__{folder.name}"
-        if (scored / "eval_info.json").is_file():  # a checkpoint never changes once written: keep its score
-            overall = json.loads((scored / "eval_info.json").read_text())["overall"]
-        else:
-            log(f"{name}: evaluating the step-{int(folder.name)} checkpoint")
-            overall = evaluate(folder / "pretrained_model", env, args.eval_episodes, args.eval_seed, scored,
-                               "benchmark", eval_env_args(camera_size(args), args.perturb),
-                               videos=args.observations == "camera")  # fmt: skip
+        overall = checkpoint_score(folder / "pretrained_model", env, args.work / "evals" / f"{name}__{folder.name}",
+                                   f"{name}: evaluating the step-{int(folder.name)} checkpoint", args)
         curve.append({"steps": int(folder.name), "success": overall["pc_success"] / 100.0,
                       "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None, "overall": overall})
     return curve
@@ -283,13 +288,7 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
     starts = [(0, start)] + [(int(p.name), p / "pretrained_model")  # the H-BC start, then every checkpoint
                              for p in sorted((out / "checkpoints").iterdir()) if p.name.isdigit()]  # fmt: skip
     for steps, ckpt in starts:
-        scored = args.work / "evals" / f"{name}__{steps:09d}"
-        if (scored / "eval_info.json").is_file():  # a checkpoint never changes once written: keep its score
-            overall = json.loads((scored / "eval_info.json").read_text())["overall"]
-        else:
-            overall = evaluate(ckpt, env, args.eval_episodes, args.eval_seed, scored, "benchmark",
-                               eval_env_args(camera_size(args), args.perturb),
-                               videos=args.observations == "camera")  # fmt: skip
+        overall = checkpoint_score(ckpt, env, args.work / "evals" / f"{name}__{steps:09d}", None, args)
         curve.append({"env_steps": steps, "success": overall["pc_success"] / 100.0})
     progress = [json.loads(line) for line in (out / "progress.jsonl").read_text().splitlines()]
     return {"checkpoint": str(out / "checkpoints" / "last" / "pretrained_model"), "overall": overall,

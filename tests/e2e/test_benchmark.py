@@ -10,6 +10,20 @@ from lerobot_casil.bench.runs import EVAL_PERTURBATION
 from support.cli import run
 
 
+def record_cli_calls(monkeypatch) -> list[list[str]]:
+    """Every CLI the benchmark runs from now on (still run), as argument lists."""
+    calls = []
+    real_run_cli = bench.run_cli
+
+    def recording_run_cli(cmd, log, tag, **kw):
+        calls.append([str(c) for c in cmd])
+        return real_run_cli(cmd, log, tag, **kw)
+
+    monkeypatch.setattr(bench, "run_cli", recording_run_cli)
+    monkeypatch.setattr(bench_runs, "run_cli", recording_run_cli)  # lerobot-eval goes through runs.evaluate
+    return calls
+
+
 def test_camera_cell_trains_evaluates_on_the_recorded_observations_writes_tables_and_resumes(tmp_path, monkeypatch):
     """`--observations camera --perturb`: a video + robot-state dataset, evaluated by lerobot-eval on the same
     observation preset under perturbation (lerobot-eval refuses a policy whose inputs the env does not give);
@@ -81,15 +95,7 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
     # rerun trains nothing, resumes Option-GAIL and scores only the checkpoints it has not scored yet.
     cell.unlink()
     scored = {p.name for p in (work / "evals").iterdir() if (p / "eval_info.json").is_file()}
-    calls = []
-    real_run_cli = bench.run_cli
-
-    def recording_run_cli(cmd, log, tag, **kw):
-        calls.append([str(c) for c in cmd])
-        return real_run_cli(cmd, log, tag, **kw)
-
-    monkeypatch.setattr(bench, "run_cli", recording_run_cli)
-    monkeypatch.setattr(bench_runs, "run_cli", recording_run_cli)  # lerobot-eval goes through runs.evaluate
+    calls = record_cli_calls(monkeypatch)
     bench.main(args)
     programs = [c[0].rsplit("/", 1)[-1] for c in calls]
     assert "lerobot-train" not in programs
@@ -128,15 +134,7 @@ def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resu
     shutil.rmtree(work / "evals" / f"{name}__000002")
     (checkpoints / "last").unlink()
     os.symlink("000001", checkpoints / "last")
-    calls = []
-    real_run_cli = bench.run_cli
-
-    def recording_run_cli(cmd, log, tag, **kw):
-        calls.append([str(c) for c in cmd])
-        return real_run_cli(cmd, log, tag, **kw)
-
-    monkeypatch.setattr(bench, "run_cli", recording_run_cli)
-    monkeypatch.setattr(bench_runs, "run_cli", recording_run_cli)
+    calls = record_cli_calls(monkeypatch)
     bench.main(args)
     (train,) = [c for c in calls if c[0].endswith("lerobot-train")]
     assert "--resume=true" in train
