@@ -18,8 +18,9 @@ commanded order, and success is all four in order. CasIL reads the held-out task
 checkpoint with `--policy.skill_order='[0,1,2,3]'` (each task's prior, slot by slot: the upper bound of
 what following the prior can give with this low level).
 
-Resumable: each training run is kept under `<work>/runs/`, each evaluation is `<work>/cells/<name>.json`.
-Writes `<out>/prior_order_rollouts.json` and `<out>/prior_order_rollouts.md`.
+Resumable: each training run is kept under `<work>/runs/`, each evaluation is `<work>/cells/<name>.json`;
+`--report-only` writes the report from the cells cached so far (e.g. an upper-bound variant run for fewer
+seeds than the methods). Writes `<out>/prior_order_rollouts.json` and `<out>/prior_order_rollouts.md`.
 """
 
 from __future__ import annotations
@@ -87,9 +88,18 @@ def train(method: str, seed: int, data: Path, args) -> Path:
     return ckpt
 
 
+def cell_path(variant: str, seed: int, order: str, args) -> Path:
+    return args.work / "cells" / f"{variant}__seed{seed}__{args.steps}steps__{order}__{args.episodes}eval.json"
+
+
+def decision_path(variant: str, seed: int, order: str, args) -> Path:
+    name = f"{variant}_slot_decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
+    return args.work / "cells" / f"{name}.json"
+
+
 def run_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
-    name = f"{variant}__seed{seed}__{args.steps}steps__{order}__{args.episodes}eval"
-    path = args.work / "cells" / f"{name}.json"
+    path = cell_path(variant, seed, order, args)
+    name = path.stem
     if path.is_file():
         return json.loads(path.read_text())
     method = VARIANTS[variant][1]
@@ -114,8 +124,8 @@ def run_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args
 def decision_cell(variant: str, seed: int, order: str, ckpt: Path, priors: Path, args) -> dict:
     """`casil-rollout` of a CasIL checkpoint on one order: how many of the generator's skill choices took the
     prior's next slot given the chain it actually ran (the issue's rollout decision accuracy)."""
-    name = f"{variant}_slot_decisions__seed{seed}__{args.steps}steps__{order}__{args.decision_episodes}episodes"
-    path = args.work / "cells" / f"{name}.json"
+    path = decision_path(variant, seed, order, args)
+    name = path.stem
     if path.is_file():
         return json.loads(path.read_text())
     out = args.work / "rollouts" / name
@@ -158,24 +168,8 @@ def table(cells: list[dict], variants: list[str], seen: list[str]) -> list[str]:
     return lines
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--work", type=Path, default=Path("outputs/prior_order"),
-                   help="shared with prior_order_report.py: its train/ dataset is reused")
-    p.add_argument("--out", type=Path, default=Path("results/prior_order_rollouts"))
-    p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=list(VARIANTS))
-    p.add_argument("--seeds", type=int, nargs="+", default=[1000], help="training seeds")
-    p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per order")
-    p.add_argument("--eval-seed", type=int, default=1000)
-    p.add_argument("--decision-episodes", type=int, default=20,
-                   help="casil-rollout episodes per order for CasIL's decision accuracy (0: skip)")
-    p.add_argument("--seen-orders", nargs="+", default=["0123", "1032", "2301", "3120"])
-    p.add_argument("--demos-per-order", type=int, default=5)
-    args = p.parse_args(argv)
-    if set(args.seen_orders) & set(HELD_OUT):
-        p.error(f"--seen-orders must not include the held-out orders {HELD_OUT}")
-
+def run_all(args) -> tuple[list[dict], list[dict]]:
+    """Train every variant for every seed and evaluate it on every order (cached runs and cells reused)."""
     data = dataset(args.work / "train", orders_except(HELD_OUT), args.demos_per_order, seed=0)
     priors = held_out_priors(args.work / "held_out_priors")
     cells, decisions = [], []
@@ -187,7 +181,26 @@ def main(argv=None) -> None:
                 cells.append(run_cell(variant, seed, order, ckpt, priors, args))
                 if variant in ("casil", "casil_oracle") and args.decision_episodes > 0:
                     decisions.append(decision_cell(variant, seed, order, ckpt, priors, args))
+    return cells, decisions
 
+
+def cached_cells(args) -> tuple[list[dict], list[dict]]:
+    """The cells already under --work for the asked seeds and variants; nothing is trained or evaluated."""
+    cells, decisions = [], []
+    for seed in args.seeds:
+        for variant in args.variants:
+            for order in HELD_OUT + args.seen_orders:
+                for found, path in ((cells, cell_path(variant, seed, order, args)),
+                                    (decisions, decision_path(variant, seed, order, args))):
+                    if path.is_file():
+                        found.append(json.loads(path.read_text()))
+    if not cells:
+        sys.exit(f"prior_order_rollouts: no cached cells under {args.work / 'cells'} for seeds {args.seeds}, "
+                 f"{args.steps} steps and {args.episodes} episodes; run without --report-only first")
+    return cells, decisions
+
+
+def report(cells: list[dict], decisions: list[dict], args, argv) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "prior_order_rollouts.json").write_text(json.dumps({"evaluations": cells, "decisions": decisions},
                                                                    indent=2))
@@ -198,6 +211,8 @@ def main(argv=None) -> None:
     for variant in args.variants:
         for order in HELD_OUT + args.seen_orders:
             mine = [c for c in cells if c["variant"] == variant and c["order"] == order]
+            if not mine:
+                continue
             lines.append(f"| {VARIANTS[variant][0]} | {order} | {'yes' if order in HELD_OUT else 'no'} "
                          f"| {np.mean([c['ordered_subtasks'] for c in mine]):.2f} "
                          f"| {100 * np.mean([c['success'] for c in mine]):.0f} % | {len(mine)} |")
@@ -222,6 +237,32 @@ def main(argv=None) -> None:
             lines.append(f"| {VARIANTS[variant][0]} | {label} | {len(by_seed)} | " + " | ".join(cols) + " |")
     (args.out / "prior_order_rollouts.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--work", type=Path, default=Path("outputs/prior_order"),
+                   help="shared with prior_order_report.py: its train/ dataset is reused")
+    p.add_argument("--out", type=Path, default=Path("results/prior_order_rollouts"))
+    p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, choices=list(VARIANTS))
+    p.add_argument("--seeds", type=int, nargs="+", default=[1000], help="training seeds")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per order")
+    p.add_argument("--eval-seed", type=int, default=1000)
+    p.add_argument("--decision-episodes", type=int, default=20,
+                   help="casil-rollout episodes per order for CasIL's decision accuracy (0: skip)")
+    p.add_argument("--seen-orders", nargs="+", default=["0123", "1032", "2301", "3120"])
+    p.add_argument("--demos-per-order", type=int, default=5)
+    p.add_argument("--report-only", action="store_true",
+                   help="train and evaluate nothing: write the report from the cells already cached under --work "
+                        "(a variant can then have fewer seeds than another; the tables say how many)")
+    args = p.parse_args(argv)
+    if set(args.seen_orders) & set(HELD_OUT):
+        p.error(f"--seen-orders must not include the held-out orders {HELD_OUT}")
+
+    cells, decisions = cached_cells(args) if args.report_only else run_all(args)
+    report(cells, decisions, args, argv)
 
 
 if __name__ == "__main__":
