@@ -254,8 +254,9 @@ def learning_curve(run_dir: Path, env: str, name: str, args) -> list[dict]:
     return curve
 
 
-# A curve has reached its plateau at the first checkpoint within this much of the curve's best value: about
-# one standard error of 50 evaluation episodes (success), or a tenth of a subtask (kitchen, maze).
+# A curve has reached its plateau at the first checkpoint within this much of the curve's best value: 5 success
+# points (under the ~7-point standard error of 50 episodes at 50 %, so a later "best" that is only noise above
+# an earlier checkpoint still counts that earlier one as the plateau), or a tenth of a subtask (kitchen, maze).
 PLATEAU_SUCCESS_TOLERANCE = 0.05
 PLATEAU_SUBTASK_TOLERANCE = 0.1
 
