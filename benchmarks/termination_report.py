@@ -42,7 +42,8 @@ def checkpoint(env: str, seed: int, args) -> Path:
                  "--out", str(args.work / "cells_out" / env), *(["--perturb"] if env in PERTURBED else [])]  # fmt: skip
     benchmark(cell_args)
     ns = argparse.Namespace(steps=args.steps[env], eval_episodes=args.eval_episodes, observations="state",
-                            perturb=env in PERTURBED, image_size=None, option_gail_env_steps=0)
+                            perturb=env in PERTURBED, image_size=None, option_gail_env_steps=0,
+                            curve_every=0)
     ckpt = args.work / "runs" / cell_name(args.method, env, args.demos, seed, ns) / "checkpoints/last/pretrained_model"
     if not (ckpt / "config.json").is_file():
         raise SystemExit(f"termination_report: {ckpt} is missing: the cell in {args.work / 'cells'} was made "

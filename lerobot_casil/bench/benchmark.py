@@ -21,6 +21,10 @@ training samples/s and data share (from lerobot-train's log), wall times and the
 Learning curves (`--curve-every N`): training saves a checkpoint every N steps and each one is scored by
 `lerobot-eval` on the same episodes; the cell keeps the curve and its plateau step (the first checkpoint within
 `PLATEAU_*_TOLERANCE` of the curve's best), and the outputs add a curve table and `learning_curves.png`.
+Training budgets (`--steps 1500 3000 6000 12000`): one separate run per budget, smallest first, each with
+LeRobot's learning-rate schedule fitted to its own length, so every point is what a user training that long
+gets (a `--curve-every` checkpoint has not had its learning rate decayed yet); the main table is the largest
+budget's, and the outputs add a success-by-budget table with each row's plateau budget and `budget_curves.png`.
 
 Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
 seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). A cell whose
@@ -313,10 +317,32 @@ def mean_curve(group: list[dict], env: str) -> dict:
     return {"training_curve": curve, "plateau_step": plateau_step(curve, env)}
 
 
+def budget_curve(cells: list[dict], env: str) -> dict:
+    """{budget_curve, plateau_budget} of one row's cells at several `--steps` budgets (mean +- std over the
+    seeds run at each budget), or {} with a single budget."""
+    budgets = sorted({c["steps"] for c in cells})
+    if len(budgets) < 2:
+        return {}
+    curve = []
+    for steps in budgets:
+        at = [c for c in cells if c["steps"] == steps]
+        success = np.array([c["success"] for c in at])
+        sub = None if at[0]["subtasks"] is None else np.array([c["subtasks"] for c in at])
+        curve.append({"steps": steps, "seeds": len(at), "success": float(success.mean()),
+                      "success_std": float(success.std()), "subtasks": None if sub is None else float(sub.mean()),
+                      "subtasks_std": None if sub is None else float(sub.std())})
+    return {"budget_curve": curve, "plateau_budget": plateau_step(curve, env)}
+
+
 def summarize(cells: list[dict], args) -> dict:
-    table = {}
+    """One row per (method, env, demos): the largest budget's cells, mean +- std over seeds, and the curves."""
+    by_row = {}
     for c in cells:
-        table.setdefault((c["method"], c["env"], c["demos"]), []).append(c)
+        by_row.setdefault((c["method"], c["env"], c["demos"]), []).append(c)
+    table = {}
+    for key, group in by_row.items():
+        largest = max(c["steps"] for c in group)
+        table[key] = [c for c in group if c["steps"] == largest]
     out = []
     for (method, env, demos), group in sorted(table.items()):
         s = np.array([c["success"] for c in group])
@@ -330,48 +356,60 @@ def summarize(cells: list[dict], args) -> dict:
                     # cells cached before these were recorded have none
                     **{key: float(np.mean(v)) for key in ("samples_per_s", "data_share", "train_peak_rss_mb")
                        if len(v := [c[key] for c in group if key in c]) == len(group)},
-                    **mean_curve(group, env)})
+                    **mean_curve(group, env), **budget_curve(by_row[(method, env, demos)], env)})
     return out
 
 
-def curve_table(rows: list[dict]) -> list[str]:
-    """Learning curves (mean over seeds at each saved step) and each row's plateau step."""
-    lines = ["", "Learning curves (`--curve-every`): success % (subtasks of 4) at each saved checkpoint, mean over "
-             f"seeds; plateau: the first step within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
-             f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best.", "",
-             "| method | env | demos | seeds | plateau step | curve (step: score) |", "|---|---|---|---|---|---|"]
+PLATEAU_RULE = (f"the first step within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
+                f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best")
+
+
+def curve_table(rows: list[dict], key: str = "training_curve") -> list[str]:
+    """Learning curves (`training_curve`: mean over seeds at each saved checkpoint) or success by training
+    budget (`budget_curve`: separate runs), with each row's plateau."""
+    if key == "training_curve":
+        head = ("Learning curves (`--curve-every`): success % (subtasks of 4) at each saved checkpoint of one run, "
+                f"mean over seeds; plateau: {PLATEAU_RULE}.")
+        plateau = "plateau_step"
+    else:
+        head = ("Success % (subtasks of 4) by training budget (`--steps` with several values: one run per budget, "
+                f"its learning-rate schedule decayed to its own end), mean over seeds; plateau: {PLATEAU_RULE}.")
+        plateau = "plateau_budget"
+    lines = ["", head, "", f"| method | env | demos | seeds | {plateau.replace('_', ' ')} | curve (steps: score) |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        if "training_curve" not in r:
+        if key not in r:
             continue
         points = "; ".join(f"{p['steps']}: {100 * p['success']:.0f}" + ("" if p["subtasks"] is None else
-                           f" ({p['subtasks']:.2f})") for p in r["training_curve"])  # fmt: skip
+                           f" ({p['subtasks']:.2f})") for p in r[key])  # fmt: skip
         lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | {r['seeds']} | "
-                     f"{r['plateau_step']} | {points} |")
+                     f"{r[plateau]} | {points} |")
     return lines
 
 
-def plot_curves(rows: list[dict], path: Path) -> None:
-    """One panel per (env, demos): each method's mean score over seeds against training steps, +- std."""
+def plot_curves(rows: list[dict], path: Path, key: str = "training_curve") -> None:
+    """One panel per (env, demos): each method's mean score over seeds against training steps, +- std
+    (`key`: the checkpoints of one run, or the separate runs of each budget)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(r["env"], r["demos"]) for r in rows if "training_curve" in r})
+    panels = sorted({(r["env"], r["demos"]) for r in rows if key in r})
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
     for ax, (env, demos) in zip(axes[0], panels, strict=True):
         subtasks = env in SUBTASK_ENVS
         for r in rows:
-            if "training_curve" not in r or (r["env"], r["demos"]) != (env, demos):
+            if key not in r or (r["env"], r["demos"]) != (env, demos):
                 continue
-            curve = r["training_curve"]
+            curve = r[key]
             x = [p["steps"] for p in curve]
             y = np.array([p["subtasks"] if subtasks else 100 * p["success"] for p in curve])
             err = np.array([p["subtasks_std"] if subtasks else 100 * p["success_std"] for p in curve])
             ax.plot(x, y, marker="o", label=METHODS[r["method"]][0])
             ax.fill_between(x, y - err, y + err, alpha=0.15)
         ax.set_title(f"{env}, {demos} demos")
-        ax.set_xlabel("training steps")
+        ax.set_xlabel("training steps" if key == "training_curve" else "training budget (steps, one run each)")
         ax.set_ylabel("subtasks completed (of 4)" if subtasks else "success (%)")
     axes[0, -1].legend(fontsize=7)
     fig.tight_layout()
@@ -387,7 +425,7 @@ def write_outputs(rows: list[dict], args) -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
-    meta = {"steps": args.steps, "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
+    meta = {"steps": args.steps, "budgets": args.budgets, "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
             "seeds": args.seeds, "machine": machine, "preset": args.preset, "observations": args.observations,
             "image_size": camera_size(args), "perturbation": EVAL_PERTURBATION if args.perturb else None}
     (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows}, indent=2))
@@ -399,9 +437,11 @@ def write_outputs(rows: list[dict], args) -> None:
                 f"one {args.image_size}x{args.image_size} camera (MP4 video feature) + the robot's own state")
     perturbed = (f"evaluated with action noise {EVAL_PERTURBATION['action_noise']} and push probability "
                  f"{EVAL_PERTURBATION['push_prob']}" if args.perturb else "evaluated unperturbed")
+    budgets = f" (the largest of the budgets {args.budgets})" if len(args.budgets) > 1 else ""
     lines = [
         f"Success rate (%) over {args.eval_episodes} evaluation episodes (lerobot-eval seeds from {args.eval_seed}), "
-        f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method; {observed}; {perturbed}; "
+        f"mean +- std over seeds; {args.steps} training steps at batch 32 for every method{budgets}; {observed}; "
+        f"{perturbed}; "
         f"{machine}. Kitchen and maze cells also give the mean subtasks completed (of 4). "
         f"Made by `benchmarks/benchmark.py {' '.join(args.argv)}`.",
         "",
@@ -436,6 +476,9 @@ def write_outputs(rows: list[dict], args) -> None:
     if any("training_curve" in r for r in rows):
         lines += curve_table(rows)
         plot_curves(rows, args.out / "learning_curves.png")
+    if any("budget_curve" in r for r in rows):
+        lines += curve_table(rows, "budget_curve")
+        plot_curves(rows, args.out / "budget_curves.png", "budget_curve")
     (args.out / "results.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -468,7 +511,8 @@ def main(argv=None):
     p.add_argument("--envs", nargs="+", choices=ENVS)
     p.add_argument("--demos", nargs="+", type=int)
     p.add_argument("--seeds", type=int, help="training seeds per cell (1000, 1001, ...)")
-    p.add_argument("--steps", type=int, help="training steps, the same for every method")
+    p.add_argument("--steps", type=int, nargs="+",
+                   help="training steps, the same for every method; several values: one run per budget")
     p.add_argument("--eval-episodes", type=int)
     p.add_argument("--eval-seed", type=int, default=1000)
     p.add_argument("--work", type=Path, default=Path("outputs/benchmark"))
@@ -492,13 +536,21 @@ def main(argv=None):
     for key, value in defaults.items():
         if getattr(args, key) is None:
             setattr(args, key, value)
-    grid = [(m, e, d, s) for e in args.envs for d in args.demos for m in args.methods for s in range(args.seeds)]
-    log(f"{len(grid)} cells: methods {args.methods} x envs {args.envs} x demos {args.demos} x {args.seeds} seed(s), "
-        f"{args.steps} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
+    budgets = sorted(set(args.steps if isinstance(args.steps, list) else [args.steps]))
+    if budgets[0] < 1:
+        p.error("--steps must be >= 1")
+    if args.curve_every and len(budgets) > 1:
+        p.error("--curve-every scores the checkpoints of one run; give it a single --steps")
+    args.budgets, args.steps = budgets, budgets[-1]  # the tables' headline budget is the largest
+    # Smallest budget first: a stopped grid leaves every method's cheap runs rather than one method's long one.
+    grid = [(b, m, e, d, s) for b in budgets for e in args.envs for d in args.demos for m in args.methods
+            for s in range(args.seeds)]
+    log(f"{len(grid)} cells: methods {args.methods} x envs {args.envs} x demos {args.demos} x {args.seeds} seed(s) "
+        f"x budgets {budgets} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
     cells = []
-    for i, (m, e, d, s) in enumerate(grid):
+    for i, (b, m, e, d, s) in enumerate(grid):
         log(f"cell {i + 1}/{len(grid)}")
-        cells.append(run_cell(m, e, d, 1000 + s, args))
+        cells.append(run_cell(m, e, d, 1000 + s, argparse.Namespace(**{**vars(args), "steps": b})))
     write_outputs(summarize(cells, args), args)
 
 

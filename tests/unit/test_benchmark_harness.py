@@ -55,3 +55,40 @@ def test_every_method_config_builds_its_policy_config():
     casil = built["casil"]
     assert (built["bc_small"].n_layers, built["bc_small"].dim_feedforward) == (casil.n_layers, casil.dim_feedforward)
     assert built["bc"].n_layers > casil.n_layers
+
+
+def test_several_budgets_are_separate_runs_smallest_first_with_a_plateau(tmp_path, monkeypatch):
+    """`--steps 400 100 200`: one cell per budget (its steps in the cell name), all of the smallest budget before
+    any larger one; the main table is the largest budget's, and the budget table's plateau is the first budget
+    within tolerance of the best."""
+    import json
+
+    import pytest
+
+    from lerobot_casil.bench import benchmark as bench
+
+    score = {("bc", 100): 0.30, ("bc", 200): 0.80, ("bc", 400): 0.82, ("casil", 100): 0.50, ("casil", 200): 0.55,
+             ("casil", 400): 0.90}
+    runs = []
+
+    def fake_cell(method, env, demos, seed, args):
+        runs.append((args.steps, method, seed, bench.cell_name(method, env, demos, seed, args)))
+        return {"method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
+                "success": score[(method, args.steps)] + 0.02 * (seed - 1000), "subtasks": None,
+                "train_s": 60.0, "eval_s": 30.0}
+
+    monkeypatch.setattr(bench, "run_cell", fake_cell)
+    out = tmp_path / "out"
+    bench.main(["--methods", "casil", "bc", "--envs", "fetch", "--demos", "20", "--seeds", "2", "--steps", "400",
+                "100", "200", "--eval-episodes", "10", "--work", str(tmp_path / "work"), "--out", str(out)])
+    assert [steps for steps, *_ in runs] == [100] * 4 + [200] * 4 + [400] * 4
+    assert len({name for *_, name in runs}) == 12 and all(f"__{s}steps__" in n for s, _, _, n in runs)
+    rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["rows"]}
+    assert rows["bc"]["success_mean"] == pytest.approx(0.83) and rows["bc"]["seeds"] == 2  # 400 steps only
+    assert [p["steps"] for p in rows["bc"]["budget_curve"]] == [100, 200, 400]
+    assert rows["bc"]["plateau_budget"] == 200 and rows["casil"]["plateau_budget"] == 400
+    table = (out / "results.md").read_text()
+    assert "by training budget" in table and "| BC | fetch | 20 | 2 | 200 | 100: 31; 200: 81; 400: 83 |" in table
+    assert (out / "budget_curves.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        bench.main(["--methods", "bc", "--envs", "fetch", "--steps", "100", "200", "--curve-every", "50"])
