@@ -360,7 +360,7 @@ def summarize(cells: list[dict], args) -> dict:
     return out
 
 
-PLATEAU_RULE = (f"the first step within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
+PLATEAU_RULE = (f"the first point (checkpoint or budget) within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
                 f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best")
 
 
