@@ -360,8 +360,8 @@ def summarize(cells: list[dict], args) -> dict:
     return out
 
 
-PLATEAU_RULE = (f"the first point (checkpoint or budget) within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points (fetch) or "
-                f"{PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best")
+PLATEAU_RULE = (f"the first point (checkpoint or budget) within {100 * PLATEAU_SUCCESS_TOLERANCE:.0f} points "
+                f"(fetch) or {PLATEAU_SUBTASK_TOLERANCE} subtasks (kitchen, maze) of the curve's best")
 
 
 def curve_table(rows: list[dict], key: str = "training_curve") -> list[str]:
