@@ -239,7 +239,6 @@ def report(cells: list[dict], decisions: list[dict], args, argv) -> None:
     print("\n".join(lines))
 
 
-
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, default=Path("outputs/prior_order"),

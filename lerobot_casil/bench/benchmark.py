@@ -301,19 +301,22 @@ def option_gail(start: Path, env: str, name: str, args) -> dict:
             "option_gail_s": progress[-1]["wall_s"], "option_gail_call_s": seconds, "curve": curve}
 
 
+def curve_point(steps: int, scores: list[dict]) -> dict:
+    """One point of a curve: mean and std over seeds of `scores` (each with success and subtasks)."""
+    success = np.array([p["success"] for p in scores])
+    sub = None if scores[0]["subtasks"] is None else np.array([p["subtasks"] for p in scores])
+    return {"steps": steps, "seeds": len(scores), "success": float(success.mean()),
+            "success_std": float(success.std()), "subtasks": None if sub is None else float(sub.mean()),
+            "subtasks_std": None if sub is None else float(sub.std())}
+
+
 def mean_curve(group: list[dict], env: str) -> dict:
     """{training_curve, plateau_step} averaged over a row's seeds (at the steps every seed's curve has), or {}."""
     if not all("training_curve" in c for c in group):
         return {}
     steps = sorted(set.intersection(*({p["steps"] for p in c["training_curve"]} for c in group)))
-    curve = []
-    for step in steps:
-        at = [next(p for p in c["training_curve"] if p["steps"] == step) for c in group]
-        success = np.array([p["success"] for p in at])
-        sub = None if at[0]["subtasks"] is None else np.array([p["subtasks"] for p in at])
-        curve.append({"steps": step, "success": float(success.mean()), "success_std": float(success.std()),
-                      "subtasks": None if sub is None else float(sub.mean()),
-                      "subtasks_std": None if sub is None else float(sub.std())})
+    curve = [curve_point(step, [next(p for p in c["training_curve"] if p["steps"] == step) for c in group])
+             for step in steps]
     return {"training_curve": curve, "plateau_step": plateau_step(curve, env)}
 
 
@@ -323,14 +326,7 @@ def budget_curve(cells: list[dict], env: str) -> dict:
     budgets = sorted({c["steps"] for c in cells})
     if len(budgets) < 2:
         return {}
-    curve = []
-    for steps in budgets:
-        at = [c for c in cells if c["steps"] == steps]
-        success = np.array([c["success"] for c in at])
-        sub = None if at[0]["subtasks"] is None else np.array([c["subtasks"] for c in at])
-        curve.append({"steps": steps, "seeds": len(at), "success": float(success.mean()),
-                      "success_std": float(success.std()), "subtasks": None if sub is None else float(sub.mean()),
-                      "subtasks_std": None if sub is None else float(sub.std())})
+    curve = [curve_point(steps, [c for c in cells if c["steps"] == steps]) for steps in budgets]
     return {"budget_curve": curve, "plateau_budget": plateau_step(curve, env)}
 
 
@@ -425,9 +421,10 @@ def write_outputs(rows: list[dict], args) -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}"
-    meta = {"steps": args.steps, "budgets": args.budgets, "eval_episodes": args.eval_episodes, "eval_seed": args.eval_seed,
-            "seeds": args.seeds, "machine": machine, "preset": args.preset, "observations": args.observations,
-            "image_size": camera_size(args), "perturbation": EVAL_PERTURBATION if args.perturb else None}
+    meta = {"steps": args.steps, "budgets": args.budgets, "eval_episodes": args.eval_episodes,
+            "eval_seed": args.eval_seed, "seeds": args.seeds, "machine": machine, "preset": args.preset,
+            "observations": args.observations, "image_size": camera_size(args),
+            "perturbation": EVAL_PERTURBATION if args.perturb else None}
     (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows}, indent=2))
     envs = [e for e in ENVS if any(r["env"] == e for r in rows)]
     demos = sorted({r["demos"] for r in rows})
