@@ -29,8 +29,11 @@ budget's, and the outputs add a success-by-budget table with each row's plateau 
 Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
 seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). A cell whose
 training was interrupted after a checkpoint continues it (`lerobot-train --resume=true` from the run's last
-checkpoint), and checkpoints already scored are not scored again. Writes `<out>/results.json`, `<out>/results.md` (methods as rows, as in the paper's Tables 2
-and 3: mean +- std over seeds) and `<out>/success_vs_demos.png`.
+checkpoint), and checkpoints already scored are not scored again. Writes `<out>/results.json` (the rows and
+every cell of the grid by name), `<out>/results.md` (methods as rows, as in the paper's Tables 2 and 3: mean +-
+std over seeds) and `<out>/success_vs_demos.png`. `--import-cells` takes the cells of earlier runs'
+results.json files (another machine's, or a work folder that is gone): a grid split over machines or sessions
+continues from them and trains only what none of them holds.
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
@@ -413,7 +416,30 @@ def plot_curves(rows: list[dict], path: Path, key: str = "training_curve") -> No
     plt.close(fig)
 
 
-def write_outputs(rows: list[dict], args) -> None:
+def import_cells(paths: list[Path], work: Path) -> int:
+    """Write the cells of earlier runs' results.json files into `<work>/cells/` where none is cached yet; the
+    number written. A cell already there wins, so an import never overwrites a result of this work folder."""
+    written = 0
+    for path in paths:
+        try:
+            cells = json.loads(Path(path).read_text())["cells"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise SystemExit(f"benchmark: --import-cells {path}: not a benchmark results.json with its cells "
+                             f"({type(e).__name__}: {e}); results.json files written before cells were kept "
+                             "have none to import") from None
+        for name, cell in cells.items():
+            target = work / "cells" / f"{name}.json"
+            if target.is_file():
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_suffix(".tmp")
+            tmp.write_text(json.dumps(cell, indent=2))
+            os.replace(tmp, target)
+            written += 1
+    return written
+
+
+def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -425,7 +451,7 @@ def write_outputs(rows: list[dict], args) -> None:
             "eval_seed": args.eval_seed, "seeds": args.seeds, "machine": machine, "preset": args.preset,
             "observations": args.observations, "image_size": camera_size(args),
             "perturbation": EVAL_PERTURBATION if args.perturb else None}
-    (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows}, indent=2))
+    (args.out / "results.json").write_text(json.dumps({**meta, "rows": rows, "cells": cells or {}}, indent=2))
     envs = [e for e in ENVS if any(r["env"] == e for r in rows)]
     demos = sorted({r["demos"] for r in rows})
     cols = [(e, d) for e in envs for d in demos]
@@ -524,6 +550,9 @@ def main(argv=None):
                         "curve per cell (learning_curves.png, the plateau step in results.md); 0: only the last")
     p.add_argument("--option-gail-env-steps", type=int, default=100_000,
                    help="online env steps of the option_gail method (after its H-BC training)")
+    p.add_argument("--import-cells", type=Path, nargs="+", default=[], metavar="RESULTS_JSON",
+                   help="finished cells from earlier runs' results.json (another machine's, a deleted work folder): "
+                        "copied into <work>/cells where missing, so those cells are not trained again")
     args = p.parse_args(argv)
     if args.curve_every < 0:
         p.error("--curve-every must be >= 0")
@@ -544,11 +573,14 @@ def main(argv=None):
             for s in range(args.seeds)]
     log(f"{len(grid)} cells: methods {args.methods} x envs {args.envs} x demos {args.demos} x {args.seeds} seed(s) "
         f"x budgets {budgets} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
-    cells = []
+    if args.import_cells:
+        log(f"imported {import_cells(args.import_cells, args.work)} cells into {args.work / 'cells'}")
+    cells = {}
     for i, (b, m, e, d, s) in enumerate(grid):
         log(f"cell {i + 1}/{len(grid)}")
-        cells.append(run_cell(m, e, d, 1000 + s, argparse.Namespace(**{**vars(args), "steps": b})))
-    write_outputs(summarize(cells, args), args)
+        cell_args = argparse.Namespace(**{**vars(args), "steps": b})
+        cells[cell_name(m, e, d, 1000 + s, cell_args)] = run_cell(m, e, d, 1000 + s, cell_args)
+    write_outputs(summarize(list(cells.values()), args), args, cells)
 
 
 if __name__ == "__main__":

@@ -92,3 +92,57 @@ def test_several_budgets_are_separate_runs_smallest_first_with_a_plateau(tmp_pat
     assert (out / "budget_curves.png").stat().st_size > 0
     with pytest.raises(SystemExit):
         bench.main(["--methods", "bc", "--envs", "fetch", "--steps", "100", "200", "--curve-every", "50"])
+
+
+def test_imported_cells_are_not_trained_again_and_never_overwrite(tmp_path, monkeypatch):
+    """results.json keeps every cell by name; `--import-cells` puts them into a fresh work folder, where the real
+    `run_cell` returns them without training, and a cell already in the work folder is kept."""
+    import json
+
+    import pytest
+
+    from lerobot_casil.bench import benchmark as bench
+
+    real_run_cell = bench.run_cell
+
+    def fake_cell(method, env, demos, seed, args):
+        return {"method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
+                "success": 0.5 if method == "bc" else 0.7, "subtasks": None, "train_s": 60.0, "eval_s": 30.0}
+
+    monkeypatch.setattr(bench, "run_cell", fake_cell)
+    first = tmp_path / "first"
+    grid = ["--methods", "casil", "bc", "--envs", "fetch", "--demos", "20", "--seeds", "1", "--steps", "100",
+            "--eval-episodes", "10"]
+    bench.main([*grid, "--work", str(tmp_path / "work1"), "--out", str(first)])
+    saved = json.loads((first / "results.json").read_text())["cells"]
+    assert sorted(saved) == sorted(bench.cell_name(m, "fetch", 20, 1000, _cell_args(steps=100))
+                                   for m in ("casil", "bc"))
+
+    work = tmp_path / "work2"
+    kept = work / "cells" / f"{next(n for n in saved if n.startswith('bc__'))}.json"
+    kept.parent.mkdir(parents=True)
+    kept.write_text(json.dumps({**saved[kept.stem], "success": 0.1}))
+    assert bench.import_cells([first / "results.json"], work) == 1  # casil's; bc's was already there
+
+    def no_training(*a, **k):
+        raise AssertionError("an imported cell was trained again")
+
+    monkeypatch.setattr(bench, "run_cell", real_run_cell)
+    monkeypatch.setattr(bench, "dataset", no_training)
+    monkeypatch.setattr(bench, "run_cli", no_training)
+    out = tmp_path / "second"
+    bench.main([*grid, "--work", str(work), "--out", str(out), "--import-cells", str(first / "results.json")])
+    rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["rows"]}
+    assert rows["casil"]["success_mean"] == pytest.approx(0.7) and rows["bc"]["success_mean"] == pytest.approx(0.1)
+
+    bad = tmp_path / "old_results.json"
+    bad.write_text(json.dumps({"rows": []}))
+    with pytest.raises(SystemExit, match="old_results.json"):
+        bench.import_cells([bad], work)
+
+
+def _cell_args(**kw):
+    import argparse
+
+    defaults = {"curve_every": 0, "observations": "state", "perturb": False, "eval_episodes": 10}
+    return argparse.Namespace(**{**defaults, **kw})
