@@ -159,6 +159,14 @@ def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
     return name + ("__perturbed" if args.perturb else "")
 
 
+def write_cell(path: Path, cell: dict) -> None:
+    """Write a finished cell through a temporary file, so a half-written cell never looks finished."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(cell, indent=2))
+    os.replace(tmp, path)
+
+
 def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     name = cell_name(method, env, demos, seed, args)
     cell_path = args.work / "cells" / f"{name}.json"
@@ -227,10 +235,7 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     if not args.keep_checkpoints:
         shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # a grid of checkpoints fills the disk
         shutil.rmtree(run_dir / "option_gail" / "checkpoints", ignore_errors=True)
-    cell_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cell_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, cell_path)  # a half-finished cell never looks finished
+    write_cell(cell_path, result)
     subtasks = "" if result["subtasks"] is None else f", subtasks {result['subtasks']:.2f}"
     log(f"{name}: success {100 * result['success']:.1f} %{subtasks}, train {train_s / 60:.1f} min")
     return result
@@ -431,10 +436,7 @@ def import_cells(paths: list[Path], work: Path) -> int:
             target = work / "cells" / f"{name}.json"
             if target.is_file():
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_suffix(".tmp")
-            tmp.write_text(json.dumps(cell, indent=2))
-            os.replace(tmp, target)
+            write_cell(target, cell)
             written += 1
     return written
 
