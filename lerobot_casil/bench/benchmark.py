@@ -35,6 +35,10 @@ std over seeds) and `<out>/success_vs_demos.png`. `--import-cells` takes the cel
 results.json files (another machine's, or a work folder that is gone): a grid split over machines or sessions
 continues from them and trains only what none of them holds.
 
+Learning rates (`--lr 2.5e-4 5e-4 1e-3`): each value is a separate cell per method (`--policy.optimizer_lr`,
+the peak of the method's own schedule; the rest of the schedule is the config's), a row of its own in the
+tables, for the per-method sweep of a tuning env. Without `--lr` every method trains at its config's rate.
+
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
 casil_window_clock, casil_skill_pos and casil_no_history (one CasIL setting each, see METHODS), bc, bc_small,
@@ -154,6 +158,8 @@ def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
         name += f"__{args.option_gail_env_steps}envsteps"
     if args.curve_every:
         name += f"__curve{args.curve_every}"
+    if getattr(args, "lr", None) is not None:
+        name += f"__lr{args.lr:g}"
     if args.observations == "camera":
         name += f"__camera{args.image_size}"
     return name + ("__perturbed" if args.perturb else "")
@@ -202,7 +208,8 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
             log(f"{name}: training {args.steps} steps")
             cmd = [str(BIN / "lerobot-train"), *METHODS[method][1], f"--dataset.root={data}",
                    f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
-                   f"--save_freq={args.curve_every or args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS]
+                   f"--save_freq={args.curve_every or args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS,
+                   *([f"--policy.optimizer_lr={lr}"] if (lr := getattr(args, "lr", None)) is not None else [])]
         train_log = run_cli(cmd, logs / f"{name}.train.log", "benchmark", stats=train_stats)
         train_s = time.perf_counter() - t0
         trained.write_text(json.dumps({"train_s": train_s, "stats": train_stats}))
@@ -221,7 +228,7 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     for point in curve or []:
         point.pop("overall", None)
     result = {
-        "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps,
+        "method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps, "lr": getattr(args, "lr", None),
         "success": overall["pc_success"] / 100.0,
         # kitchen and maze: reward 1 per newly completed subtask; fetch's reward is the env's own (no subtasks)
         "subtasks": overall["avg_sum_reward"] if env in SUBTASK_ENVS else None,
@@ -338,20 +345,27 @@ def budget_curve(cells: list[dict], env: str) -> dict:
     return {"budget_curve": curve, "plateau_budget": plateau_step(curve, env)}
 
 
+def row_label(row: dict) -> str:
+    """A table row's name: the method's label, and its learning rate where `--lr` set one."""
+    lr = row.get("lr")
+    return METHODS[row["method"]][0] + ("" if lr is None else f", lr {lr:g}")
+
+
 def summarize(cells: list[dict], args) -> dict:
-    """One row per (method, env, demos): the largest budget's cells, mean +- std over seeds, and the curves."""
+    """One row per (method, learning rate, env, demos): the largest budget's cells, mean +- std over seeds, and
+    the curves. Cells made before `--lr` existed have no "lr": the config's rate."""
     by_row = {}
     for c in cells:
-        by_row.setdefault((c["method"], c["env"], c["demos"]), []).append(c)
+        by_row.setdefault((c["method"], c.get("lr"), c["env"], c["demos"]), []).append(c)
     table = {}
     for key, group in by_row.items():
         largest = max(c["steps"] for c in group)
         table[key] = [c for c in group if c["steps"] == largest]
     out = []
-    for (method, env, demos), group in sorted(table.items()):
+    for (method, lr, env, demos), group in sorted(table.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, *kv[0][2:])):
         s = np.array([c["success"] for c in group])
         sub = np.array([np.nan if c["subtasks"] is None else c["subtasks"] for c in group], dtype=float)
-        out.append({"method": method, "env": env, "demos": demos, "seeds": len(group),
+        out.append({"method": method, "lr": lr, "env": env, "demos": demos, "seeds": len(group),
                     "success_mean": float(s.mean()), "success_std": float(s.std()),
                     "subtasks_mean": None if np.isnan(sub).any() else float(sub.mean()),
                     "subtasks_std": None if np.isnan(sub).any() else float(sub.std()),
@@ -360,7 +374,7 @@ def summarize(cells: list[dict], args) -> dict:
                     # cells cached before these were recorded have none
                     **{key: float(np.mean(v)) for key in ("samples_per_s", "data_share", "train_peak_rss_mb")
                        if len(v := [c[key] for c in group if key in c]) == len(group)},
-                    **mean_curve(group, env), **budget_curve(by_row[(method, env, demos)], env)})
+                    **mean_curve(group, env), **budget_curve(by_row[(method, lr, env, demos)], env)})
     return out
 
 
@@ -386,7 +400,7 @@ def curve_table(rows: list[dict], key: str = "training_curve") -> list[str]:
             continue
         points = "; ".join(f"{p['steps']}: {100 * p['success']:.0f}" + ("" if p["subtasks"] is None else
                            f" ({p['subtasks']:.2f})") for p in r[key])  # fmt: skip
-        lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | {r['seeds']} | "
+        lines.append(f"| {row_label(r)} | {r['env']} | {r['demos']} | {r['seeds']} | "
                      f"{r[plateau]} | {points} |")
     return lines
 
@@ -410,7 +424,7 @@ def plot_curves(rows: list[dict], path: Path, key: str = "training_curve") -> No
             x = [p["steps"] for p in curve]
             y = np.array([p["subtasks"] if subtasks else 100 * p["success"] for p in curve])
             err = np.array([p["subtasks_std"] if subtasks else 100 * p["success_std"] for p in curve])
-            ax.plot(x, y, marker="o", label=METHODS[r["method"]][0])
+            ax.plot(x, y, marker="o", label=row_label(r))
             ax.fill_between(x, y - err, y + err, alpha=0.15)
         ax.set_title(f"{env}, {demos} demos")
         ax.set_xlabel("training steps" if key == "training_curve" else "training budget (steps, one run each)")
@@ -457,7 +471,7 @@ def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) 
     envs = [e for e in ENVS if any(r["env"] == e for r in rows)]
     demos = sorted({r["demos"] for r in rows})
     cols = [(e, d) for e in envs for d in demos]
-    get = {(r["method"], r["env"], r["demos"]): r for r in rows}
+    get = {(r["method"], r.get("lr"), r["env"], r["demos"]): r for r in rows}
     observed = ("state observations (robot + objects)" if args.observations == "state" else
                 f"one {args.image_size}x{args.image_size} camera (MP4 video feature) + the robot's own state")
     perturbed = (f"evaluated with action noise {EVAL_PERTURBATION['action_noise']} and push probability "
@@ -473,11 +487,12 @@ def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) 
         "| method | " + " | ".join(f"{e}, {d} demos" for e, d in cols) + " |",
         "|---|" + "---|" * len(cols),
     ]
-    methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
-    for m in methods:
+    # one row per method and learning rate, in METHODS' order, the config's rate (None) first
+    variants = sorted({(r["method"], r.get("lr")) for r in rows}, key=lambda v: (list(METHODS).index(v[0]), v[1] or 0))
+    for m, lr in variants:
         cells = []
         for e, d in cols:
-            r = get.get((m, e, d))
+            r = get.get((m, lr, e, d))
             if r is None:
                 cells.append("-")
                 continue
@@ -485,7 +500,7 @@ def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) 
             if r["subtasks_mean"] is not None:
                 txt += f" ({r['subtasks_mean']:.2f})"
             cells.append(txt)
-        lines.append(f"| {METHODS[m][0]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row_label({'method': m, 'lr': lr})} | " + " | ".join(cells) + " |")
     for m in NOT_RUN:
         lines.append(f"| {m} | " + " | ".join("not run" for _ in cols) + " |")
     lines += ["", "Cost per cell (mean over seeds): training samples/s and data share of a step (lerobot-train's "
@@ -497,7 +512,7 @@ def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) 
                 f"{100 * r['data_share']:.0f} %" if "data_share" in r else "-",
                 f"{r['train_min_mean']:.1f}", f"{r['eval_min_mean']:.1f}",
                 f"{r['train_peak_rss_mb']:.0f}" if "train_peak_rss_mb" in r else "-"]
-        lines.append(f"| {METHODS[r['method']][0]} | {r['env']} | {r['demos']} | " + " | ".join(cost) + " |")
+        lines.append(f"| {row_label(r)} | {r['env']} | {r['demos']} | " + " | ".join(cost) + " |")
     if any("training_curve" in r for r in rows):
         lines += curve_table(rows)
         plot_curves(rows, args.out / "learning_curves.png")
@@ -509,14 +524,14 @@ def write_outputs(rows: list[dict], args, cells: dict[str, dict] | None = None) 
 
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
     for ax, e in zip(axes[0], envs, strict=True):
-        for m in methods:
-            pts = [(d, get[(m, e, d)]) for d in demos if (m, e, d) in get]
+        for m, lr in variants:
+            pts = [(d, get[(m, lr, e, d)]) for d in demos if (m, lr, e, d) in get]
             if not pts:
                 continue
             x = [d for d, _ in pts]
             y = np.array([100 * r["success_mean"] for _, r in pts])
             err = np.array([100 * r["success_std"] for _, r in pts])
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=METHODS[m][0])
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=row_label({"method": m, "lr": lr}))
         ax.set_title(e)
         ax.set_xlabel("demonstrations")
         ax.set_ylabel("success (%)")
@@ -550,6 +565,9 @@ def main(argv=None):
     p.add_argument("--curve-every", type=int, default=0,
                    help="save a checkpoint every N training steps and score each with lerobot-eval: a learning "
                         "curve per cell (learning_curves.png, the plateau step in results.md); 0: only the last")
+    p.add_argument("--lr", type=float, nargs="+", default=None, metavar="LR",
+                   help="peak learning rates (--policy.optimizer_lr), one cell per value and method; default: "
+                        "each method's config")
     p.add_argument("--option-gail-env-steps", type=int, default=100_000,
                    help="online env steps of the option_gail method (after its H-BC training)")
     p.add_argument("--import-cells", type=Path, nargs="+", default=[], metavar="RESULTS_JSON",
@@ -569,18 +587,22 @@ def main(argv=None):
         p.error("--steps must be >= 1")
     if args.curve_every and len(budgets) > 1:
         p.error("--curve-every scores the checkpoints of one run; give it a single --steps")
+    if args.lr is not None and min(args.lr) <= 0:
+        p.error("--lr values must be > 0")
+    rates = sorted(set(args.lr)) if args.lr is not None else [None]
     args.budgets, args.steps = budgets, budgets[-1]  # the tables' headline budget is the largest
     # Smallest budget first: a stopped grid leaves every method's cheap runs rather than one method's long one.
-    grid = [(b, m, e, d, s) for b in budgets for e in args.envs for d in args.demos for m in args.methods
-            for s in range(args.seeds)]
-    log(f"{len(grid)} cells: methods {args.methods} x envs {args.envs} x demos {args.demos} x {args.seeds} seed(s) "
-        f"x budgets {budgets} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
+    grid = [(b, m, lr, e, d, s) for b in budgets for e in args.envs for d in args.demos for m in args.methods
+            for lr in rates for s in range(args.seeds)]
+    lrs = "" if args.lr is None else f" x learning rates {rates}"
+    log(f"{len(grid)} cells: methods {args.methods}{lrs} x envs {args.envs} x demos {args.demos} x {args.seeds} "
+        f"seed(s) x budgets {budgets} steps, {args.eval_episodes} eval episodes; work folder {args.work}")
     if args.import_cells:
         log(f"imported {import_cells(args.import_cells, args.work)} cells into {args.work / 'cells'}")
     cells = {}
-    for i, (b, m, e, d, s) in enumerate(grid):
+    for i, (b, m, lr, e, d, s) in enumerate(grid):
         log(f"cell {i + 1}/{len(grid)}")
-        cell_args = argparse.Namespace(**{**vars(args), "steps": b})
+        cell_args = argparse.Namespace(**{**vars(args), "steps": b, "lr": lr})
         cells[cell_name(m, e, d, 1000 + s, cell_args)] = run_cell(m, e, d, 1000 + s, cell_args)
     write_outputs(summarize(list(cells.values()), args), args, cells)
 

@@ -144,5 +144,56 @@ def test_imported_cells_are_not_trained_again_and_never_overwrite(tmp_path, monk
 def _cell_args(**kw):
     import argparse
 
-    defaults = {"curve_every": 0, "observations": "state", "perturb": False, "eval_episodes": 10}
+    defaults = {"curve_every": 0, "observations": "state", "perturb": False, "eval_episodes": 10, "lr": None}
     return argparse.Namespace(**{**defaults, **kw})
+
+
+def test_learning_rates_are_separate_cells_rows_and_training_options(tmp_path, monkeypatch):
+    """`--lr 1e-3 2.5e-4`: one cell per method and rate (the rate in the cell name, cells without one keep their
+    old names), lerobot-train gets `--policy.optimizer_lr`, and each rate is a row of its own in the tables."""
+    import json
+
+    import pytest
+
+    from lerobot_casil.bench import benchmark as bench
+
+    assert bench.cell_name("bc", "fetch", 20, 1000, _cell_args(steps=100)) == "bc__fetch__20demos__seed1000__100steps__10eval"
+    assert bench.cell_name("bc", "fetch", 20, 1000, _cell_args(steps=100, lr=1e-3)).endswith("__lr0.001")
+
+    commands = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(cmd, *a, **k):
+        commands.append(cmd)
+        raise Stop
+
+    monkeypatch.setattr(bench, "dataset", lambda *a: tmp_path / "data")
+    monkeypatch.setattr(bench, "run_cli", capture)
+    with pytest.raises(Stop):
+        bench.run_cell("bc", "fetch", 20, 1000, _cell_args(steps=100, lr=2.5e-4, work=tmp_path / "w0"))
+    with pytest.raises(Stop):
+        bench.run_cell("bc", "fetch", 20, 1000, _cell_args(steps=100, work=tmp_path / "w1"))
+    assert "--policy.optimizer_lr=0.00025" in commands[0]
+    assert not any(a.startswith("--policy.optimizer_lr") for a in commands[1])
+
+    seen = []
+
+    def fake_cell(method, env, demos, seed, args):
+        seen.append(bench.cell_name(method, env, demos, seed, args))
+        return {"method": method, "env": env, "demos": demos, "seed": seed, "steps": args.steps, "lr": args.lr,
+                "success": {1e-3: 0.6, 2.5e-4: 0.4}[args.lr] + (0.1 if method == "casil" else 0.0),
+                "subtasks": None, "train_s": 60.0, "eval_s": 30.0}
+
+    monkeypatch.setattr(bench, "run_cell", fake_cell)
+    out = tmp_path / "out"
+    bench.main(["--methods", "casil", "bc", "--envs", "fetch", "--demos", "20", "--seeds", "1", "--steps", "100",
+                "--eval-episodes", "10", "--lr", "1e-3", "2.5e-4", "--work", str(tmp_path / "work"), "--out", str(out)])
+    assert len(set(seen)) == 4
+    rows = {(r["method"], r["lr"]): r["success_mean"] for r in json.loads((out / "results.json").read_text())["rows"]}
+    assert rows == pytest.approx({("casil", 1e-3): 0.7, ("casil", 2.5e-4): 0.5, ("bc", 1e-3): 0.6, ("bc", 2.5e-4): 0.4})
+    table = (out / "results.md").read_text()
+    assert "| BC, lr 0.00025 | 40.0 +- 0.0 |" in table and "| CasIL, lr 0.001 | 70.0 +- 0.0 |" in table
+    with pytest.raises(SystemExit):
+        bench.main(["--methods", "bc", "--envs", "fetch", "--lr", "0"])
