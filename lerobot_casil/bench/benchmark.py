@@ -73,6 +73,10 @@ METHODS = {
     # aligner's. It separates what the alignment costs from what the rest of CasIL does.
     "casil_oracle": ("CasIL, oracle skill labels (upper bound)",
                      ["--config_path=configs/policy/casil.json", "--policy.aligner=annotations"]),
+    # CasIL trained on the labels of the `controller_em` aligner instead of the default one (a user's
+    # `--policy.aligner=controller_em`): what the choice of aligner costs or gains in success.
+    "casil_controller_em": ("CasIL, controller_em labels",
+                            ["--config_path=configs/policy/casil.json", "--policy.aligner=controller_em"]),
     # CasIL whose steps-left head reads only the current state and skill, not the skill's steps so far
     # (`termination_input="state"`): the ablation of what the skill ending reads.
     "casil_state_end": ("CasIL, skill end read from the state",
