@@ -7,7 +7,8 @@
 Per env: one CasIL benchmark cell (`benchmarks/benchmark.py --methods casil --keep-checkpoints`, 50 demos; fetch
 evaluated under the benchmark's perturbation, where unperturbed success saturates), then `lerobot-eval` of its
 checkpoint once per variant (`fraction=F`: `--policy.termination_fraction=F`; `threshold=T`:
-`--policy.termination_threshold=T` with no fraction; `recognise`: `--policy.recognise_when_lost=true`), on the
+`--policy.termination_threshold=T` with no fraction; `stall=P`: `--policy.stall_patience=P`; `recognise`:
+`--policy.recognise_when_lost=true`; `default`: the checkpoint's own settings), on the
 same evaluation seeds, so the comparison is paired (`--train-seeds N`: the same for the cells of training seeds
 1000 .. 1000 + N - 1, reported as mean +- std over them). `--method` picks the benchmark method whose checkpoint is
 evaluated (`casil`, `casil_state_end`, whose steps-left head reads the state, or any other CasIL method of the
@@ -52,7 +53,9 @@ def checkpoint(env: str, seed: int, args) -> Path:
 
 
 def overrides(variant: str) -> list[str]:
-    """`fraction=F`, `threshold=T` or `recognise` as lerobot-eval policy options."""
+    """`default`, `fraction=F`, `threshold=T`, `stall=P` or `recognise` as lerobot-eval policy options."""
+    if variant == "default":
+        return []
     if variant == "recognise":
         return ["--policy.recognise_when_lost=true"]
     kind, _, value = variant.partition("=")
@@ -60,7 +63,10 @@ def overrides(variant: str) -> list[str]:
         return [f"--policy.termination_fraction={float(value)}"]
     if kind == "threshold":
         return [f"--policy.termination_threshold={float(value)}", "--policy.termination_fraction=0"]
-    raise SystemExit(f"termination_report: variant {variant!r} is none of fraction=F, threshold=T, recognise")
+    if kind == "stall":
+        return [f"--policy.stall_patience={float(value)}"]
+    raise SystemExit(f"termination_report: variant {variant!r} is none of default, fraction=F, threshold=T, stall=P, "
+                     "recognise")
 
 
 def scored(env: str, variant: str, seed: int, ckpt: Path, args) -> dict:
@@ -116,8 +122,8 @@ def main(argv=None):
                    help="envs the default is chosen on (the rest are reported as test envs)")
     p.add_argument("--variants", nargs="+", default=["fraction=0", "fraction=0.05", "fraction=0.1", "fraction=0.2",
                                                       "threshold=3"],
-                   help="fraction=F (termination_fraction F, threshold 0.5), threshold=T (fraction 0) or recognise "
-                        "(recognise_when_lost)")
+                   help="default (the checkpoint's settings), fraction=F (termination_fraction F, threshold 0.5), "
+                        "threshold=T (fraction 0), stall=P (stall_patience P) or recognise (recognise_when_lost)")
     p.add_argument("--method", default="casil", choices=[m for m in METHODS if m.startswith("casil")],
                    help="the benchmark method whose checkpoint is evaluated (casil_window_pos: this version's "
                         "default settings, under a name that cells made before it do not share)")

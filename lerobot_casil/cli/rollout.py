@@ -31,6 +31,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--termination-threshold", type=float, default=None,
                    help="end a skill when the low level predicts fewer steps left than this (default: the "
                         "checkpoint's termination_threshold)")
+    p.add_argument("--stall-patience", type=float, default=None,
+                   help="set the checkpoint's stall_patience (past its predicted duration H a skill ends once its "
+                        "steps-left estimate has not fallen for this fraction of H; 0: off)")
     p.add_argument("--recognise-when-lost", action="store_true",
                    help="set the checkpoint's recognise_when_lost (re-recognise the skill from the state when the "
                         "chain is used up or a skill overran)")
@@ -56,6 +59,8 @@ def main(argv: list[str] | None = None) -> None:
                          f"order), not {args.env}")
     if args.termination_threshold is not None and args.termination_threshold < 0:
         raise SystemExit("casil-rollout: --termination-threshold must be >= 0")
+    if args.stall_patience is not None and args.stall_patience < 0:
+        raise SystemExit("casil-rollout: --stall-patience must be >= 0 (0: off)")
     policy, pre, post = load_policy(args.policy_path)
     policy.eval()
     if args.extra_priors_path is not None:
@@ -68,6 +73,8 @@ def main(argv: list[str] | None = None) -> None:
         policy.config.termination_threshold = args.termination_threshold
     if args.recognise_when_lost:
         policy.config.recognise_when_lost = True
+    if args.stall_patience is not None:
+        policy.config.stall_patience = args.stall_patience
     image_keys = list(policy.config.image_features)
     sees_objects = policy.config.env_state_feature is not None  # else: a camera + robot-state-only policy
     env_cfg = EnvConfig.get_choice_class(ENV_CONFIGS[args.env])(
@@ -115,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         "skill_order": args.skill_order, "skill_order_positions": order_positions,
         "termination_threshold": policy.config.termination_threshold,
         "recognise_when_lost": policy.config.recognise_when_lost,
+        "stall_patience": policy.config.stall_patience,
         "action_noise": args.action_noise, "push_prob": args.push_prob,
         "success_rate": float(np.mean([r["success"] for r in records])),
         # skill choices (the episode's first included) that took the prior's next slot given the chain so far

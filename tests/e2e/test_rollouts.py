@@ -143,6 +143,16 @@ def test_rollout_termination_threshold_overrides_the_checkpoints(checkpoint, tmp
                        "--termination-threshold", "-1"])
 
 
+def test_rollout_stall_patience_reaches_the_policy(checkpoint, tmp_path):
+    path, _ = checkpoint
+    casil_rollout(["--policy.path", str(path), "--env", "fetch", "--episodes", "1", "--out", str(tmp_path),
+                   "--no-video", "--stall-patience", "0.1"])
+    assert json.loads((tmp_path / "summary.json").read_text())["stall_patience"] == 0.1
+    with pytest.raises(SystemExit, match="--stall-patience must be >= 0"):
+        casil_rollout(["--policy.path", str(path), "--env", "fetch", "--out", str(tmp_path / "x"),
+                       "--stall-patience", "-1"])
+
+
 def test_rollout_perturbation_reaches_the_env(checkpoint, tmp_path, monkeypatch):
     """--action-noise / --push-prob perturb the env as the benchmark's --perturb does (every applied action goes
     through the env's `perturb` with those settings), and the summary records them."""

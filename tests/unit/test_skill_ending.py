@@ -1,5 +1,6 @@
 """When a skill ends at run time: the steps-left threshold in steps, its part relative to the skill's length
-(`termination_fraction`), the duration safety net, and no ending while nothing is left to do."""
+(`termination_fraction`), the duration safety net, a skill that stalls past its predicted duration
+(`stall_patience`), and no ending while nothing is left to do."""
 
 import json
 
@@ -46,8 +47,71 @@ def test_the_safety_net_and_the_last_skill():
     assert state([57], slots_left=False).skill_ended(torch.tensor([0.0]), 0.5, 0.1, 2.0).tolist() == [False]
 
 
+def _run(st: RolloutState, estimates: list[float], patience: float) -> int | None:
+    """Feed the per-step steps-left `estimates` of one skill (as `CasILPolicy._step` does: one step run, then the
+    check); the in-skill step at which it ended, or None."""
+    for est in estimates:
+        st.elapsed = st.elapsed + 1
+        if bool(st.skill_ended(torch.tensor([est]), 0.5, 0.02, 2.0, stall_patience=patience)[0]):
+            return int(st.elapsed[0])
+    return None
+
+
+def stalled_estimates(duration: int, stall_at: int, level: float, length: int) -> list[float]:
+    """A skill's estimates falling one step per step until `stall_at`, then flat at about `level` with +-1.5
+    steps of noise (the head looking at a state that no longer changes)."""
+    rng = np.random.default_rng(0)
+    falling = [float(duration - t) for t in range(1, stall_at + 1)]
+    return falling + [level + float(rng.uniform(-1.5, 1.5)) for _ in range(length - stall_at)]
+
+
+def test_a_skill_that_stalls_past_its_predicted_duration_ends_after_the_patience():
+    # Predicted duration 100; the estimate stops falling at step 60 and sits at ~28 steps left for good.
+    estimates = stalled_estimates(100, 60, 28.0, 300)
+    st = state([0])
+    st.duration = torch.tensor([100.0])
+    ended = _run(st, estimates, 0.25)
+    # Not before the predicted duration; then within 25 steps of no new low (the last low came after step 60).
+    assert ended is not None and 100 <= ended <= 100 + 25
+    # Off (0): the stall runs on to the safety net at 2 x 100 steps.
+    off = state([0])
+    off.duration = torch.tensor([100.0])
+    assert _run(off, estimates, 0.0) == 200
+
+
+def test_a_slow_skill_that_still_makes_progress_is_not_cut_short():
+    # The skill takes 170 steps where 100 were predicted, but its estimate keeps falling (half a step per step,
+    # with noise of +-2 steps): past its duration it goes on, and it ends by the steps-left threshold.
+    rng = np.random.default_rng(1)
+    estimates = [max(0.0, 85.0 - 0.5 * t + float(rng.uniform(-2, 2))) for t in range(1, 171)]
+    st = state([0])
+    st.duration = torch.tensor([100.0])
+    ended = _run(st, estimates, 0.25)
+    assert ended is not None and ended >= 160
+    off = state([0])
+    off.duration = torch.tensor([100.0])
+    assert _run(off, estimates, 0.0) == ended  # the steps-left threshold ended it, as it does without the rule
+
+
+def test_a_stall_before_the_predicted_duration_does_not_end_the_skill():
+    estimates = stalled_estimates(100, 20, 80.0, 95)  # flat from step 20, the episode checked until step 95
+    st = state([0])
+    st.duration = torch.tensor([100.0])
+    assert _run(st, estimates, 0.25) is None
+
+
+def test_the_stall_counters_restart_with_each_skill():
+    st = state([0])
+    st.duration = torch.tensor([10.0])
+    _run(st, [5.0] * 5, 0.25)  # an early low at step 1
+    st.begin_skills(torch.tensor([True]))
+    assert st.elapsed.tolist() == [0] and st.lowest_remaining.tolist() == [float("inf")]
+    # The new skill's estimates fall all the way: the old skill's low must not make it look stalled.
+    assert _run(st, [float(12 - t) for t in range(1, 13)], 0.25) == 12
+
+
 @pytest.mark.parametrize("field, value", [("termination_fraction", 1.0), ("termination_fraction", -0.1),
-                                          ("termination_threshold", -1.0)])
+                                          ("termination_threshold", -1.0), ("stall_patience", -0.1)])
 def test_bad_termination_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         CasILConfig(**{field: value})
@@ -142,6 +206,31 @@ def test_when_lost_the_generator_decides_with_the_chain_hidden(fetch_dataset, re
     known = [k for call in seen for k in call]
     assert known[0] is True  # the first decision of an episode reads the (empty) chain
     assert (False in known) == recognise
+
+
+@pytest.mark.parametrize("patience", [0.0, 0.01])
+def test_the_policy_ends_a_stalled_skill_only_with_stall_patience(fetch_dataset, patience):
+    """Through `select_action`: a low level whose steps-left estimate never falls (a constant 50) keeps its
+    first skill for the whole rollout without the rule (the safety net far away), and with it hands over to the
+    next skill once the predicted duration has run."""
+    from support.policies import make_casil, rollout
+
+    policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=1000.0, stall_patience=patience)
+    act = policy.low_level.act
+
+    def flat_estimate(*args):
+        actions, log_remaining = act(*args)
+        return actions, torch.full_like(log_remaining, float(np.log1p(50.0)))
+
+    policy.low_level.act = flat_estimate
+    probes = rollout(policy, meta.stats, steps=30, probe=lambda p: (int(p._state.chain[0]), float(p._state.duration[0])))[1]
+    chains = [c for c, _ in probes]
+    if patience == 0:
+        assert chains == [1] * 30
+    else:
+        first_duration = probes[0][1]
+        assert first_duration < 29  # the generator's H is short enough for the rule to act within the rollout
+        assert max(chains) > 1 and chains.index(2) >= first_duration
 
 
 def test_a_checkpoint_from_before_window_positions_loads_with_in_skill_positions(fetch_dataset, tmp_path):

@@ -100,6 +100,15 @@ class CasILConfig(CommonPolicyConfig):
             threshold and lets a 100-step skill end at 2 steps left. 0: the fixed threshold alone.
         max_duration_factor: A skill is also ended after this many times the duration the generator predicted
             for it (a safety net if the termination head never fires).
+        stall_patience: The generator's predicted duration H of a skill is its plan, the steps-left head the
+            correction: once a skill has run H steps it goes on only while the head's estimate of the steps left
+            keeps reaching new lows (the skill still makes progress towards its end state). It ends when that
+            estimate has not fallen below its lowest value for this fraction of H (at least 1 step), e.g. a
+            push that no longer moves the object, where the head settles at "some steps left" for good. 0: off
+            (a stalled skill runs on to the `max_duration_factor` safety net), the default because a head can
+            also pause near a skill's end while the state still moves towards it, and the rule then cuts that
+            skill short (docs/results/skills.md). A run-time option: it changes no weights, so
+            `lerobot-eval --policy.stall_patience=...` applies it to any checkpoint.
         recognise_when_lost: When a skill runs into that safety net, or the last skill of the chain is over
             (the low level predicts it done) while the episode goes on, the generator picks the next skill from
             the current observations and the goal alone (the option chain hidden, as `chain_dropout` trains it
@@ -149,6 +158,7 @@ class CasILConfig(CommonPolicyConfig):
     termination_threshold: float = 0.5
     termination_fraction: float = 0.02
     max_duration_factor: float = 2.0
+    stall_patience: float = 0.0
     recognise_when_lost: bool = False
     skill_order: list[str] = field(default_factory=list)
 
@@ -170,6 +180,9 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"termination_threshold must be >= 0 (steps), got {self.termination_threshold}")
         if not 0.0 <= self.termination_fraction < 1.0:
             raise ValueError(f"termination_fraction must be in [0, 1), got {self.termination_fraction}")
+        if self.stall_patience < 0:
+            raise ValueError(f"stall_patience must be >= 0 (a fraction of the predicted duration; 0: off), "
+                             f"got {self.stall_patience}")
         if not 0.0 <= self.chain_dropout < 1.0:
             raise ValueError(f"chain_dropout must be in [0, 1), got {self.chain_dropout}")
         for task, skills in self.task_priors.items():

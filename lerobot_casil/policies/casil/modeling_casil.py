@@ -428,8 +428,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
-        st.elapsed = torch.where(new, 0, st.elapsed)
-        st.history_len = torch.where(new, 0, st.history_len)
+        st.begin_skills(new)
         st.history, st.history_len, valid = push_history(st.history, st.history_len, token)
         steps = (st.elapsed[:, None] - st.slot_age[None]).clamp(0, cfg.max_skill_steps - 1)
 
@@ -460,7 +459,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
-                                       cfg.max_duration_factor, cfg.recognise_when_lost)
+                                       cfg.max_duration_factor, cfg.recognise_when_lost, cfg.stall_patience)
         if commit:
             self._state = st
         return actions[:, -1:]

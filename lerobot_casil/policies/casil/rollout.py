@@ -3,12 +3,17 @@
 At each step every env of the batch either continues its active skill (the low level acts on that skill's
 history) or, when the skill has ended, asks the cognition generator (or a commanded skill) for the next one.
 A skill ends when the low level predicts fewer steps left than `termination_threshold` or than
-`termination_fraction` of the skill's predicted length (steps run + steps left), whichever is more, or when it
-has run `max_duration_factor` times the duration the generator predicted for it. With `recognise_when_lost`,
-a skill that overran, and the last skill of the chain once the low level says it is over while the episode goes
-on, hand the next choice to the generator with the chain hidden: it picks the skill from the observations and the
-goal alone, since the state is not the one the chain assumes. The slot it picks and every later slot of the prior
-are to do again (`reopen`), so a skill whose effect was undone, and the ones after it, are run again.
+`termination_fraction` of the skill's predicted length (steps run + steps left), whichever is more, or when it has
+run `max_duration_factor` times the duration the generator predicted for it. Between the two, the generator's
+duration H can be the plan and the steps-left head its correction (`stall_patience`, off by default): a skill that
+has run H steps goes on only while the head's estimate still falls, i.e. while the skill still makes progress
+towards its end state; once the estimate has not reached a new low for `stall_patience` x H steps, the skill has
+stalled short of its end state (e.g. a push that no longer moves the object) and the next one starts.
+With `recognise_when_lost`, a skill that overran, and the last skill of the chain once the low level says it is
+over while the episode goes on, hand the next choice to the generator with the chain hidden: it picks the skill
+from the observations and the goal alone, since the state is not the one the chain assumes. The slot it picks and
+every later slot of the prior are to do again (`reopen`), so a skill whose effect was undone, and the ones after
+it, are run again.
 """
 
 from dataclasses import dataclass
@@ -51,6 +56,8 @@ class RolloutState:
     slot_age: Tensor  # (W,) how many steps before the newest slot each history slot is: W-1, ..., 0
     lost: Tensor  # (B,) bool: the skill just ended by overrunning or with the chain used up (`skill_ended`; only
     # with recognise_when_lost)
+    lowest_remaining: Tensor  # (B,) the fewest steps left the low level has predicted in the active skill
+    lowest_at: Tensor  # (B,) the in-skill step (`elapsed`) of that prediction
 
     @classmethod
     def start(cls, task: Tensor, window: int, dim: int, option_emb: Tensor, slot_valid: Tensor,
@@ -74,7 +81,16 @@ class RolloutState:
             first=torch.zeros(b, dim, device=dev),
             slot_age=torch.arange(window - 1, -1, -1, device=dev),
             lost=torch.zeros(b, dtype=torch.bool, device=dev),
+            lowest_remaining=torch.full((b,), float("inf"), device=dev),
+            lowest_at=zeros.clone(),
         )
+
+    def begin_skills(self, rows: Tensor) -> None:
+        """Reset the per-skill counters of the envs `rows` (B,) bool, whose new skill starts at this step."""
+        self.elapsed = torch.where(rows, 0, self.elapsed)
+        self.history_len = torch.where(rows, 0, self.history_len)
+        self.lowest_remaining = torch.where(rows, float("inf"), self.lowest_remaining)
+        self.lowest_at = torch.where(rows, 0, self.lowest_at)
 
     def apply(self, command: SkillCommand, resolve) -> None:
         """Apply one command; `resolve(task id, skill)` gives the option id (and raises for an unknown skill,
@@ -106,17 +122,28 @@ class RolloutState:
         self.status[rows] = mark_run(self.status[rows], slot_options, slot_valid, chosen, ran)
 
     def skill_ended(self, remaining: Tensor, threshold: float, fraction: float, max_duration_factor: float,
-                    recognise_when_lost: bool = False) -> Tensor:
+                    recognise_when_lost: bool = False, stall_patience: float = 0.0) -> Tensor:
         """(B,) bool: the active skill is over and another one follows (a slot of the prior still to do, or a
-        commanded skill). With `recognise_when_lost` also when the skill overran, or when it is the last one
-        and the low level says it is over; `lost` then marks these for the next decision. `remaining` (B,):
-        the low level's predicted steps left, after `elapsed` steps run."""
+        commanded skill). With `recognise_when_lost` also when the skill overran (or stalled), or when it is the
+        last one and the low level says it is over; `lost` then marks these for the next decision. `remaining`
+        (B,): the low level's predicted steps left, after `elapsed` steps run. `stall_patience` > 0: a skill
+        past its predicted duration also ends once `remaining` has not reached a new low for that fraction of
+        the duration (at least one step)."""
         has_next = (self.status == TO_DO).any(1)
         if any(self.commanded):  # commanded skills may go beyond the prior's K
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
         limit = torch.clamp(fraction * (self.elapsed + remaining), min=threshold)
         over = remaining < limit
+        # A new low of the estimate is progress; the minimum, unlike the latest value, is not fooled by the
+        # head's step-to-step noise.
+        lower = remaining < self.lowest_remaining
+        self.lowest_remaining = torch.where(lower, remaining, self.lowest_remaining)
+        self.lowest_at = torch.where(lower, self.elapsed, self.lowest_at)
         overran = self.elapsed >= max_duration_factor * self.duration
+        if stall_patience > 0:
+            patience = torch.clamp(stall_patience * self.duration, min=1.0)
+            stalled = (self.elapsed >= self.duration) & (self.elapsed - self.lowest_at >= patience)
+            overran = overran | stalled
         ended = has_next & (over | overran)
         if not recognise_when_lost:
             self.lost.zero_()  # (in place: this runs at every step)
