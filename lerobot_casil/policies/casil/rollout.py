@@ -134,13 +134,13 @@ class RolloutState:
             has_next = has_next | torch.tensor([bool(q) for q in self.commanded], device=remaining.device)
         limit = torch.clamp(fraction * (self.elapsed + remaining), min=threshold)
         over = remaining < limit
-        # A new low of the estimate is progress; the minimum, unlike the latest value, is not fooled by the
-        # head's step-to-step noise.
-        lower = remaining < self.lowest_remaining
-        self.lowest_remaining = torch.where(lower, remaining, self.lowest_remaining)
-        self.lowest_at = torch.where(lower, self.elapsed, self.lowest_at)
         overran = self.elapsed >= max_duration_factor * self.duration
         if stall_patience > 0:
+            # A new low of the estimate is progress; the minimum, unlike the latest value, is not fooled by the
+            # head's step-to-step noise.
+            lower = remaining < self.lowest_remaining
+            self.lowest_remaining = torch.where(lower, remaining, self.lowest_remaining)
+            self.lowest_at = torch.where(lower, self.elapsed, self.lowest_at)
             patience = torch.clamp(stall_patience * self.duration, min=1.0)
             stalled = (self.elapsed >= self.duration) & (self.elapsed - self.lowest_at >= patience)
             overran = overran | stalled
