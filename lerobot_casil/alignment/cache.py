@@ -19,7 +19,7 @@ import numpy as np
 from .result import Alignment
 
 logger = logging.getLogger(__name__)
-CACHE_VERSION = 9  # bump when an aligner's output changes for the same input
+CACHE_VERSION = 10  # bump when an aligner's output changes for the same input
 
 
 def cache_dir() -> Path:

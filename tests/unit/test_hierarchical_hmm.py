@@ -1,5 +1,6 @@
-"""The default aligner on synthetic tasks built here: skills that differ only in speed, only in the gripper, or
-only in where (per demo, unrecorded) they go; and the mutations that break each case."""
+"""The default aligner on synthetic tasks built here: skills that differ only in speed, only in the gripper, only
+in where (per demo, unrecorded) they go, or only in which way a noisy walk drifts; and the mutations that break
+each case."""
 
 import numpy as np
 import pytest
@@ -83,13 +84,45 @@ def test_boundaries_within_two_frames(case):
     assert [s.shape for s in scores] == [(len(x), 3) for x in episodes]
 
 
-def test_speed_alone_from_positions_needs_the_frame_changes():
-    """No action column: speed shows only in how positions change, so describing frames without their change
-    (mutation) loses the boundaries."""
+def test_speed_alone_from_positions_needs_the_frame_changes_or_the_trends():
+    """No action column: speed shows only in how positions move, which the frame changes read (a step's length)
+    and so do the trends of the levels (a skill's slope in time). With either the boundaries are found; with
+    neither (mutation: constant levels, no changes) they are lost."""
     episodes, true = _speed_only(np.random.default_rng(1), with_action=False)
     found, _ = hierarchical_hmm_align(episodes, 3)
     assert _boundary_errors(found, true).mean() < 1.0
-    mutated, _ = hierarchical_hmm_align(episodes, 3, with_changes=False)
+    for reader in (dict(with_changes=False), dict(trends=False)):
+        one_reader, _ = hierarchical_hmm_align(episodes, 3, **reader)
+        assert _boundary_errors(one_reader, true).mean() < 1.0, reader
+    mutated, _ = hierarchical_hmm_align(episodes, 3, with_changes=False, trends=False)
+    assert _boundary_errors(mutated, true).mean() > 3.0
+
+
+def _noisy_drift(rng, num_demos=20, step_noise=0.04, drift=0.02):
+    """A walk in the plane whose drift turns back and forth: +drift, -drift, +drift per step on both axes, under
+    step noise twice the drift. One step says little about which way the walk goes; a skill's slope in time
+    says it clearly."""
+    episodes, starts = [], []
+    for _ in range(num_demos):
+        x, frames, s = rng.uniform(-1, 1, 2), [], []
+        for sign in (1, -1, 1):
+            s.append(len(frames))
+            for _ in range(rng.integers(15, 31)):
+                step = sign * drift + rng.normal(0, step_noise, 2)
+                frames.append(np.r_[x, step])  # the position and the step taken (the action)
+                x = x + step
+        episodes.append(np.array(frames))
+        starts.append(np.array(s))
+    return episodes, starts
+
+
+def test_a_drift_hidden_in_step_noise_needs_the_trends():
+    """Each skill's levels as a line in time (the trend) find where the drift turns; with a constant mean per
+    demo and skill (mutation) the turning frames near the extremes fit either skill and the boundaries wander."""
+    episodes, true = _noisy_drift(np.random.default_rng(0))
+    found, _ = hierarchical_hmm_align(episodes, 3)
+    mutated, _ = hierarchical_hmm_align(episodes, 3, trends=False)
+    assert _boundary_errors(found, true).mean() < 1.5
     assert _boundary_errors(mutated, true).mean() > 3.0
 
 
