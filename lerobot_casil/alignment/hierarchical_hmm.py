@@ -27,8 +27,8 @@ frame past the skill's end stands out as soon as it leaves the line, even where 
 too noisy to tell. Each demo's slope is its least-squares slope in its segment, shrunk by the same empirical
 Bayes rule towards the skill's mean slope beta_k: b_ik = beta_k + omega2 / (omega2 + sigma2 / S_tt) x
 (slope - beta_k), where S_tt is the segment's sum of squared frame offsets from tbar and omega2 the
-between-demo variance of the slopes less their sampling variance; a segment of one or two frames, or a skill
-whose slopes do not vary, takes the mean slope.
+between-demo variance of the slopes less their sampling variance; a one-frame segment, or a skill whose
+slopes do not vary between demos, takes the mean slope, and a short segment nearly does.
 
 Fitting is hard (Viterbi) EM: the monotonic DP segments every demo under the current model, the model is refit
 on the new segments, until nothing moves. EM runs from three starts, each richer model from the simpler one's
