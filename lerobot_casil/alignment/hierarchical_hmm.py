@@ -234,20 +234,24 @@ def hierarchical_hmm_align(
     equal = [uniform_starts(len(x), num_skills) for x in features]
     if not random_offsets:
         return viterbi_em(features, equal, SkillGaussians(num_skills, False, var_floor))
-    # The levels are the first D columns (their changes, if any, follow).
-    levels = np.arange(features[0].shape[1]) < episodes[0].shape[1]
-    model = SkillGaussians(num_skills, True, var_floor, trend_columns=levels if trends else None)
     shared_starts, _ = viterbi_em(features, equal, SkillGaussians(num_skills, False, var_floor))
-    starts = [equal, shared_starts]
+    starts = _best_start(features, [equal, shared_starts], SkillGaussians(num_skills, True, var_floor))
+    model = SkillGaussians(num_skills, True, var_floor)
     if trends:
-        starts.append(hierarchical_hmm_align(episodes, num_skills, True, with_changes, False, var_floor)[0])
-    candidates = [viterbi_em(features, s, model) for s in starts]
-    values = [held_out_log_likelihood(features, s, model) for s, _ in candidates]
-    best = candidates[int(np.argmax(values))][0]
+        # The levels are the first D columns (their changes, if any, follow).
+        levels = np.arange(features[0].shape[1]) < episodes[0].shape[1]
+        model = SkillGaussians(num_skills, True, var_floor, trend_columns=levels)
+        starts = _best_start(features, [equal, shared_starts, starts], model)
     # Refit on every demo so the returned scores are those of the chosen segmentation.
-    labels = _labels(best, features)
+    labels = _labels(starts, features)
     model.fit(features, labels)
-    return best, [model.scores(x, lab) for x, lab in zip(features, labels, strict=True)]
+    return starts, [model.scores(x, lab) for x, lab in zip(features, labels, strict=True)]
+
+
+def _best_start(features, starts: list, model: SkillGaussians) -> list[np.ndarray]:
+    """EM under `model` from each of `starts`; the segmentation with the highest cross-fitted likelihood."""
+    found = [viterbi_em(features, s, model)[0] for s in starts]
+    return found[int(np.argmax([held_out_log_likelihood(features, s, model) for s in found]))]
 
 
 @register_aligner
