@@ -16,6 +16,8 @@ import json
 import re
 from pathlib import Path
 
+from lerobot_casil.bench.benchmark import run_of_cell
+
 
 def same_cell(name: str) -> str:
     """A cell's name without its env-step budget, so runs of other lengths match."""
@@ -58,7 +60,7 @@ def main(argv=None):
              f"`benchmarks/option_gail_curve.py --work {args.work} --out {args.out}{extra}`.", ""]
     for ax, path in zip(axes[0], cells, strict=True):
         cell = json.loads(path.read_text())
-        progress = [json.loads(x) for x in (args.work / "runs" / path.stem / "option_gail" / "progress.jsonl")
+        progress = [json.loads(x) for x in (args.work / "runs" / run_of_cell(path.stem) / "option_gail" / "progress.jsonl")
                     .read_text().splitlines()]  # fmt: skip
         x = [c["env_steps"] for c in cell["curve"]]
         y = [100 * c["success"] for c in cell["curve"]]

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_casil.bench.benchmark import METHODS, cell_name
+from lerobot_casil.bench.benchmark import METHODS, run_name
 from lerobot_casil.bench.benchmark import main as benchmark
 from lerobot_casil.bench.runs import EVAL_PERTURBATION, eval_env_args, evaluate
 
@@ -45,7 +45,7 @@ def checkpoint(env: str, seed: int, args) -> Path:
     ns = argparse.Namespace(steps=args.steps[env], eval_episodes=args.eval_episodes, observations="state",
                             perturb=env in PERTURBED, image_size=None, option_gail_env_steps=0,
                             curve_every=0)
-    ckpt = args.work / "runs" / cell_name(args.method, env, args.demos, seed, ns) / "checkpoints/last/pretrained_model"
+    ckpt = args.work / "runs" / run_name(args.method, env, args.demos, seed, ns) / "checkpoints/last/pretrained_model"
     if not (ckpt / "config.json").is_file():
         raise SystemExit(f"termination_report: {ckpt} is missing: the cell in {args.work / 'cells'} was made "
                          "without --keep-checkpoints; delete that cell file to retrain it.")

@@ -29,7 +29,10 @@ budget's, and the outputs add a success-by-budget table with each row's plateau 
 Resumable: a finished cell's result is `<work>/cells/<cell>.json` (the name holds the method, env, demos,
 seed, steps and evaluation episodes) and is skipped on the next run (delete it to redo the cell). A cell whose
 training was interrupted after a checkpoint continues it (`lerobot-train --resume=true` from the run's last
-checkpoint), and checkpoints already scored are not scored again. Writes `<out>/results.json` (the rows and
+checkpoint), and checkpoints already scored are not scored again. The training run lives in
+`<work>/runs/<run>`, the cell's name less its evaluation episodes: with `--keep-checkpoints`, a later grid that
+differs only in `--eval-episodes` (100 episodes for the final table, say) scores the kept checkpoints on the new
+episodes and trains nothing. Writes `<out>/results.json` (the rows and
 every cell of the grid by name), `<out>/results.md` (methods as rows, as in the paper's Tables 2 and 3: mean +-
 std over seeds) and `<out>/success_vs_demos.png`. `--import-cells` takes the cells of earlier runs'
 results.json files (another machine's, or a work folder that is gone): a grid split over machines or sessions
@@ -56,6 +59,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import shutil
 import sys
 import time
@@ -157,7 +161,22 @@ def oracle_dataset(env: str, demos: int, args) -> Path:
 def cell_name(method: str, env: str, demos: int, seed: int, args) -> str:
     """Everything that changes the result is in the name, so a rerun with other settings never reuses a cell
     (the defaults, state observations unperturbed, add nothing, so older cells stay valid)."""
-    name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps__{args.eval_episodes}eval"
+    return _name(method, env, demos, seed, args, f"__{args.eval_episodes}eval")
+
+
+def run_name(method: str, env: str, demos: int, seed: int, args) -> str:
+    """The cell's training run: its name without the evaluation's episodes, so cells that differ only in how
+    many episodes they score share one run (with `--keep-checkpoints`, a cell with more episodes trains nothing)."""
+    return _name(method, env, demos, seed, args, "")
+
+
+def run_of_cell(cell: str) -> str:
+    """The run name of a cell name (`cell_name` less its evaluation's episodes)."""
+    return re.sub(r"__\d+eval(?=__|$)", "", cell, count=1)
+
+
+def _name(method: str, env: str, demos: int, seed: int, args, evaluation: str) -> str:
+    name = f"{method}__{env}__{demos}demos__seed{seed}__{args.steps}steps{evaluation}"
     if method == "option_gail":
         name += f"__{args.option_gail_env_steps}envsteps"
     if args.curve_every:
@@ -183,17 +202,20 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
     if cell_path.is_file():
         return json.loads(cell_path.read_text())
     data = oracle_dataset(env, demos, args) if method == "casil_oracle" else dataset(env, demos, args)
-    run_dir = args.work / "runs" / name
+    run = run_name(method, env, demos, seed, args)
+    run_dir = args.work / "runs" / run
     ckpt = run_dir / "checkpoints/last/pretrained_model"
     logs = args.work / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     trained = run_dir / TRAINED
-    if method == "option_gail" and trained.is_file() and (ckpt / "config.json").is_file():
-        # An interrupted Option-GAIL cell keeps its H-BC start and resumes the online run from its checkpoint.
-        log(f"{name}: H-BC start already trained, Option-GAIL resumes")
+    train_log_path = logs / f"{run}.train.log"
+    if trained.is_file() and (ckpt / "config.json").is_file():
+        # A finished training whose checkpoints were kept (an interrupted Option-GAIL cell, or a cell that
+        # scores the same run on more episodes): its weights are reused, and Option-GAIL resumes its online run.
+        log(f"{name}: training already finished in {run_dir}, evaluating its checkpoints")
         record = json.loads(trained.read_text())
         train_s, train_stats = record["train_s"], record["stats"]
-        train_log = (logs / f"{name}.train.log").read_text()
+        train_log = train_log_path.read_text() if train_log_path.is_file() else ""
     else:
         train_stats = {}
         last = run_dir / "checkpoints" / "last"
@@ -214,10 +236,10 @@ def run_cell(method: str, env: str, demos: int, seed: int, args) -> dict:
                    f"--dataset.repo_id=local/casil_{env}_{demos}", f"--output_dir={run_dir}", f"--steps={args.steps}",
                    f"--save_freq={args.curve_every or args.steps}", f"--seed={seed}", *LOCAL_TRAIN_ARGS,
                    *([f"--policy.optimizer_lr={lr}"] if (lr := getattr(args, "lr", None)) is not None else [])]
-        train_log = run_cli(cmd, logs / f"{name}.train.log", "benchmark", stats=train_stats)
+        train_log = run_cli(cmd, train_log_path, "benchmark", stats=train_stats)
         train_s = time.perf_counter() - t0
         trained.write_text(json.dumps({"train_s": train_s, "stats": train_stats}))
-    online = option_gail(ckpt, env, name, args) if method == "option_gail" else {}
+    online = option_gail(ckpt, env, name, run_dir, args) if method == "option_gail" else {}
     ckpt = Path(online.get("checkpoint", ckpt))
     log(f"{name}: evaluating {args.eval_episodes} episodes")
     t0 = time.perf_counter()
@@ -293,11 +315,11 @@ def plateau_step(curve: list[dict], env: str) -> int:
     return next(p["steps"] for p in curve if p[key] >= best - tolerance)
 
 
-def option_gail(start: Path, env: str, name: str, args) -> dict:
-    """`casil-option-gail` from the H-BC checkpoint `start` in the evaluation env (resumed if interrupted), and
-    lerobot-eval of each of its checkpoints: {checkpoint, overall (the last one's metrics), env_steps,
-    option_gail_s, curve}."""
-    out = args.work / "runs" / name / "option_gail"
+def option_gail(start: Path, env: str, name: str, run_dir: Path, args) -> dict:
+    """`casil-option-gail` from the H-BC checkpoint `start` in the evaluation env (resumed if interrupted, in
+    `<run_dir>/option_gail`), and lerobot-eval of each of its checkpoints: {checkpoint, overall (the last one's
+    metrics), env_steps, option_gail_s, curve}."""
+    out = run_dir / "option_gail"
     env_args = [f"--env.type=casil_{env}", *eval_env_args(camera_size(args), args.perturb)]
     every = max(1, args.option_gail_env_steps // 5)
     log(f"{name}: Option-GAIL for {args.option_gail_env_steps} env steps")
@@ -561,7 +583,8 @@ def main(argv=None):
     p.add_argument("--eval-seed", type=int, default=1000)
     p.add_argument("--work", type=Path, default=Path("outputs/benchmark"))
     p.add_argument("--out", type=Path, default=Path("results/benchmark"))
-    p.add_argument("--keep-checkpoints", action="store_true")
+    p.add_argument("--keep-checkpoints", action="store_true",
+                   help="keep each run's checkpoints (a later --eval-episodes N of the same grid then only evaluates)")
     p.add_argument("--observations", choices=["state", "camera"], default="state",
                    help="state: robot + object state; camera: one video camera + the robot's own state")
     p.add_argument("--image-size", type=int, default=64, help="camera pixels (square), with --observations camera")

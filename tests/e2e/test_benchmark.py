@@ -77,12 +77,12 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
 
     name = cell.stem
     assert "2 demo episodes" in (work / "logs" / f"{name}.option_gail.log").read_text()
-    out_dir = work / "runs" / name / "option_gail"
+    out_dir = work / "runs" / bench.run_of_cell(name) / "option_gail"
     first = [json.loads(line) for line in (out_dir / "progress.jsonl").read_text().splitlines()]
     assert first[0]["critic_only"] and 0.0 <= first[-1]["sampled_success"] <= 1.0
     last = out_dir / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((last / "config.json").read_text())["type"] == "hbc"
-    start = work / "runs" / name / "checkpoints" / "last" / "pretrained_model"
+    start = work / "runs" / bench.run_of_cell(name) / "checkpoints" / "last" / "pretrained_model"
     done = first[-1]["env_steps"]  # a batch of whole episodes can overshoot the 100 asked for
     log = run("casil-option-gail", f"--policy.path={start}", "--env.type=casil_fetch", "--steps-per-iteration=100",
               "--save-every=20", f"--output_dir={out_dir}", f"--env-steps={done + 100}", "--resume")  # the cell's settings
@@ -110,13 +110,19 @@ def test_option_gail_cell_starts_from_the_hbc_training_keeps_a_curve_and_its_run
 
 def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resumes(tmp_path, monkeypatch):
     """`--curve-every 1 --steps 2`: both checkpoints scored by lerobot-eval, the cell's score is the last
-    one's, the curve table and plot are written. Then the training is cut after its first checkpoint: a rerun
+    one's, the curve table and plot are written. The same grid with more evaluation episodes is a new cell that
+    scores the kept checkpoints and trains nothing. Then the training is cut after its first checkpoint: a rerun
     continues it with lerobot-train --resume (not from scratch) and scores only the new checkpoint."""
     import os
 
     work = tmp_path / "work"
-    args = ["--methods", "bc", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2", "--curve-every",
-            "1", "--eval-episodes", "2", "--keep-checkpoints", "--work", str(work), "--out", str(tmp_path / "out")]
+
+    def grid(episodes: int) -> list[str]:
+        return ["--methods", "bc", "--envs", "fetch", "--demos", "2", "--seeds", "1", "--steps", "2", "--curve-every",
+                "1", "--eval-episodes", str(episodes), "--keep-checkpoints", "--work", str(work),
+                "--out", str(tmp_path / "out")]  # fmt: skip
+
+    args = grid(2)
     bench.main(args)
     (cell,) = (work / "cells").glob("*.json")
     assert cell.name.endswith("__curve1.json")
@@ -126,10 +132,20 @@ def test_learning_curve_scores_every_checkpoint_and_an_interrupted_training_resu
     assert "Learning curves" in (tmp_path / "out" / "results.md").read_text()
     assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0
 
+    calls = record_cli_calls(monkeypatch)
+    bench.main(grid(3))
+    assert not [c for c in calls if c[0].endswith("lerobot-train")]
+    evals = [c for c in calls if c[0].endswith("lerobot-eval")]
+    assert len(evals) == 2 and all("--eval.n_episodes=3" in c for c in evals)
+    wider = json.loads((work / "cells" / cell.name.replace("__2eval", "__3eval")).read_text())
+    assert wider["eval_episodes"] == 3 and wider["train_s"] == result["train_s"]
+    assert [p["steps"] for p in wider["training_curve"]] == [1, 2]
+
     name = cell.stem
-    checkpoints = work / "runs" / name / "checkpoints"
+    run_dir = work / "runs" / bench.run_of_cell(name)
+    checkpoints = run_dir / "checkpoints"
     cell.unlink()
-    (work / "runs" / name / bench.TRAINED).unlink()
+    (run_dir / bench.TRAINED).unlink()
     shutil.rmtree(checkpoints / "000002")
     shutil.rmtree(work / "evals" / f"{name}__000002")
     (checkpoints / "last").unlink()

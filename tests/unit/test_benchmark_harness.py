@@ -2,7 +2,7 @@
 
 from types import SimpleNamespace
 
-from lerobot_casil.bench.benchmark import cell_name
+from lerobot_casil.bench.benchmark import cell_name, run_name, run_of_cell
 from lerobot_casil.bench.runs import EVAL_PERTURBATION, eval_env_args, training_rates
 
 
@@ -20,6 +20,16 @@ def test_cell_names_keep_old_cells_and_separate_new_settings():
              for change in ({}, {"perturb": True}, {"observations": "camera"}, {"observations": "camera", "image_size": 96},
                             {"observations": "camera", "perturb": True}, {"curve_every": 500})}
     assert len(names) == 6
+
+
+def test_cells_that_differ_only_in_evaluation_episodes_share_one_training_run():
+    base = dict(steps=1500, eval_episodes=50, observations="state", image_size=64, perturb=False, curve_every=3000)
+    fifty, hundred = SimpleNamespace(**base), SimpleNamespace(**{**base, "eval_episodes": 100})
+    assert cell_name("bc", "fetch", 50, 1000, fifty) != cell_name("bc", "fetch", 50, 1000, hundred)
+    assert run_name("bc", "fetch", 50, 1000, fifty) == run_name("bc", "fetch", 50, 1000, hundred) \
+        == "bc__fetch__50demos__seed1000__1500steps__curve3000"
+    assert run_of_cell(cell_name("bc", "fetch", 50, 1000, hundred)) == run_name("bc", "fetch", 50, 1000, hundred)
+    assert run_name("bc", "fetch", 50, 1001, fifty) != run_name("bc", "fetch", 50, 1000, fifty)
 
 
 def test_training_rates_skip_the_first_window_and_take_medians():
