@@ -60,8 +60,8 @@ def main(argv=None):
              f"`benchmarks/option_gail_curve.py --work {args.work} --out {args.out}{extra}`.", ""]
     for ax, path in zip(axes[0], cells, strict=True):
         cell = json.loads(path.read_text())
-        progress = [json.loads(x) for x in (args.work / "runs" / run_of_cell(path.stem) / "option_gail" / "progress.jsonl")
-                    .read_text().splitlines()]  # fmt: skip
+        progress_file = args.work / "runs" / run_of_cell(path.stem) / "option_gail" / "progress.jsonl"
+        progress = [json.loads(x) for x in progress_file.read_text().splitlines()]
         x = [c["env_steps"] for c in cell["curve"]]
         y = [100 * c["success"] for c in cell["curve"]]
         ax.plot(x, y, "o-", label="lerobot-eval success (greedy)" + (f", {args.label}" if args.label else ""))
