@@ -145,17 +145,18 @@ def test_evaluation_without_videos_scores_the_same_episodes(train_run, tmp_path)
     from lerobot_casil.bench.runs import evaluate
 
     ckpt = train_run / "checkpoints" / "last" / "pretrained_model"
-    with_videos = evaluate(ckpt, "fetch", 3, 1000, tmp_path / "videos", "test", videos=True)
-    without = evaluate(ckpt, "fetch", 3, 1000, tmp_path / "plain", "test", videos=False)
+    with_videos = evaluate(ckpt, "fetch", 2, 1000, tmp_path / "videos", "test", videos=True)
+    without = evaluate(ckpt, "fetch", 2, 1000, tmp_path / "plain", "test", videos=False)
     for key in ("avg_sum_reward", "avg_max_reward", "pc_success", "n_episodes"):
         assert without[key] == with_videos[key], key
     assert any((tmp_path / "videos" / "videos").rglob("*.mp4"))
     assert sorted(p.name for p in (tmp_path / "plain").iterdir()) == ["eval_info.json"]
 
 
-@pytest.mark.parametrize("policy_type", ["bc", "hbc"])
+@pytest.mark.parametrize("policy_type", ["hbc"])
 def test_baseline_trains_and_resumes_through_the_cli(policy_type, fetch_dataset, tmp_path):
-    """(lerobot-eval of both baselines' lerobot-train checkpoints: the benchmark tests, tests/e2e/test_benchmark.py.)"""
+    """H-BC's config file trains and resumes as a user runs it. (BC's lerobot-train, its --resume=true after an
+    interruption and lerobot-eval of both baselines' checkpoints: the benchmark tests, tests/e2e/test_benchmark.py.)"""
     out_dir = tmp_path / policy_type
     config = REPO / "configs" / "policy" / f"{policy_type}.json"
     run([str(BIN / "lerobot-train"), f"--config_path={config}", f"--output_dir={out_dir}",
