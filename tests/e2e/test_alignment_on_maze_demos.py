@@ -45,25 +45,28 @@ def linear_starts(maze_dataset):
     return controller_em_align(frames, 4, neighbours=0, **kwargs)[0]
 
 
-def test_neighbour_refinement_finds_the_maze_legs_and_its_subset_search_segments_the_others(maze_dataset,
-                                                                                          linear_starts, monkeypatch):
+def test_neighbour_refinement_finds_the_maze_legs(maze_dataset, linear_starts):
     """On maze the legs' forces are saturated steering towards the next cell, which no smooth controller
-    fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not. Above
-    MAX_SEARCH_EPISODES (8 here, so that one alignment tests both) the search runs on an evenly spread subset and
-    the other episodes are segmented with controllers fitted on it: they come out about as right as the searched
-    ones."""
+    fits; EM with linear controllers stays near equal segments, the nearest-neighbour refinement does not."""
+    frames, kwargs, accuracy = _maze_alignment_case(maze_dataset)
+    refined, _ = controller_em_align(frames, 4, **kwargs)
+    assert accuracy(refined) > 0.9
+    assert accuracy(refined) > accuracy(linear_starts) + 0.04
+
+
+def test_neighbour_search_on_a_subset_segments_the_other_episodes_as_well(maze_dataset, monkeypatch):
+    """Above MAX_SEARCH_EPISODES the search runs on an evenly spread subset and the other episodes are segmented
+    with controllers fitted on it: they come out about as right as the searched ones."""
     import lerobot_casil.alignment.controller_em as aligners
 
     monkeypatch.setattr(aligners, "MAX_SEARCH_EPISODES", 8)
     frames, kwargs, accuracy = _maze_alignment_case(maze_dataset)
-    refined, _ = controller_em_align(frames, 4, **kwargs)
-    assert accuracy(refined) > 0.88
-    assert accuracy(refined) > accuracy(linear_starts) + 0.03
+    starts, _ = controller_em_align(frames, 4, **kwargs)
     searched = np.unique(np.linspace(0, len(frames) - 1, 8).round().astype(int))
     others = np.setdiff1d(np.arange(len(frames)), searched)
     assert len(others) == len(frames) - 8
-    assert accuracy(refined, others) > accuracy(refined, searched) - 0.05
-    assert accuracy(refined, others) > 0.8
+    assert accuracy(starts, others) > accuracy(starts, searched) - 0.05
+    assert accuracy(starts, others) > 0.8
 
 
 def test_align_dataset_neighbours_zero_turns_the_refinement_off(maze_dataset, linear_starts):
