@@ -44,8 +44,8 @@ tables, for the per-method sweep of a tuning env. Without `--lr` every method tr
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
-casil_window_clock, casil_skill_pos and casil_no_history (one CasIL setting each, see METHODS), bc, bc_small,
-bc_no_history, hbc, act and diffusion (LeRobot's,
+casil_window_clock, casil_skill_pos, casil_no_history and casil_state_noise (one CasIL setting each, see METHODS),
+bc, bc_small, bc_no_history, bc_state_noise, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
 from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
@@ -108,6 +108,12 @@ METHODS = {
                                                         "--policy.history_length=1"]),
     "casil_no_history": ("CasIL, current observation only", ["--config_path=configs/policy/casil.json",
                                                              "--policy.history_length=1"]),
+    # Training-time noise on the state inputs (`state_noise_std`, in normalised units), the same setting for CasIL
+    # and BC: does seeing states a little off the demos' close the few-demo gap?
+    "casil_state_noise": ("CasIL, state noise 0.1 in training", ["--config_path=configs/policy/casil.json",
+                                                               "--policy.state_noise_std=0.1"]),
+    "bc_state_noise": ("BC, state noise 0.1 in training", ["--config_path=configs/policy/bc.json",
+                                                         "--policy.state_noise_std=0.1"]),
     # H-BC's cell, then `casil-option-gail` from its checkpoint for --option-gail-env-steps in the evaluation env
     "option_gail": ("Option-GAIL", ["--config_path=configs/policy/hbc.json"]),
     "act": ("ACT (CPU-sized)", ["--config_path=configs/policy/act.json"]),

@@ -49,6 +49,11 @@ class CommonPolicyConfig(PreTrainedConfig):
             needs a C++ compiler on CPU, falls back to eager with a warning). The first training step waits for
             the compilation (seconds to a minute); later image steps are cheaper. No effect without cameras.
         dropout: Dropout in the transformers and encoders.
+        state_noise_std: Training only: Gaussian noise of this standard deviation, in normalised units, added
+            independently to every step of the low-dimensional inputs (`observation.state`,
+            `observation.environment_state`) of every training sample, so the policy also learns what to do a
+            little off the demos' states, where its own rollouts drift (a remedy for covariate shift when demos
+            are few). Targets are not noised; evaluation and `select_action` see the inputs as they are. 0: off.
         action_loss: "mse" or "l1" regression of the (normalised) actions; H-BC uses a Gaussian likelihood.
         optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
         optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
@@ -78,6 +83,7 @@ class CommonPolicyConfig(PreTrainedConfig):
     vision_backbone: str = "cnn"
     compile_image_encoders: bool = False
     dropout: float = 0.1
+    state_noise_std: float = 0.0
     action_loss: str = "mse"
 
     optimizer_lr: float = 5e-4
@@ -99,6 +105,8 @@ class CommonPolicyConfig(PreTrainedConfig):
             raise ValueError(f"{name}: dim_model ({self.dim_model}) must be divisible by n_heads ({self.n_heads})")
         if self.history_memory_limit_gb <= 0:
             raise ValueError(f"{name}: history_memory_limit_gb must be > 0, got {self.history_memory_limit_gb}")
+        if not self.state_noise_std >= 0:  # also rejects NaN
+            raise ValueError(f"{name}: state_noise_std must be >= 0, got {self.state_noise_std}")
         if self.n_layers < 1:
             raise ValueError(f"{name}: n_layers must be >= 1, got {self.n_layers}")
         if self.action_loss not in ("mse", "l1"):

@@ -64,6 +64,7 @@ class ObservationEncoder(nn.Module):
     def __init__(self, config):
         super().__init__()
         self.compile_cameras = bool(getattr(config, "compile_image_encoders", False))
+        self.state_noise_std = float(getattr(config, "state_noise_std", 0.0))
         self._compiled_cameras: dict[str, object] = {}  # plain dict: the compiled wrappers hold no own weights
         self.state_keys = [k for k in (OBS_STATE, OBS_ENV_STATE) if k in (config.input_features or {})]
         self.image_keys = sorted(config.image_features)
@@ -99,6 +100,8 @@ class ObservationEncoder(nn.Module):
     def forward(self, batch: dict[str, Tensor], leading: tuple[int, ...]) -> Tensor:
         self.check_shapes(batch, leading)
         parts = [batch[k].reshape(*leading, -1) for k in self.state_keys]
+        if self.training and self.state_noise_std > 0:
+            parts = [x + self.state_noise_std * torch.randn_like(x) for x in parts]
         for k in self.image_keys:
             img = batch[k]
             # Channels-last is the layout oneDNN's CPU convolutions run fastest in (forward and backward); the
