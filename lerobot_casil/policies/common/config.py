@@ -52,8 +52,9 @@ class CommonPolicyConfig(PreTrainedConfig):
         state_noise_std: Training only: Gaussian noise of this standard deviation, in normalised units, added
             independently to every step of the low-dimensional inputs (`observation.state`,
             `observation.environment_state`) of every training sample, so the policy also learns what to do a
-            little off the demos' states, where its own rollouts drift (a remedy for covariate shift when demos
-            are few). Targets are not noised; evaluation and `select_action` see the inputs as they are. 0: off.
+            little off the demos' states, where its own rollouts drift (aimed at the covariate shift of few demos;
+            on the benchmark envs it did not help: docs/history.md). Targets are not noised; evaluation and
+            `select_action` see the inputs as they are. 0: off.
         action_loss: "mse" or "l1" regression of the (normalised) actions; H-BC uses a Gaussian likelihood.
         optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
         optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
