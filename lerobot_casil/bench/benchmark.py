@@ -44,7 +44,8 @@ tables, for the per-method sweep of a tuning env. Without `--lr` every method tr
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
-casil_window_clock, casil_skill_pos, casil_no_history and casil_state_noise (one CasIL setting each, see METHODS),
+casil_window_clock, casil_skill_pos, casil_across_skills, casil_no_history and casil_state_noise (one CasIL
+setting each, see METHODS),
 bc, bc_small, bc_no_history, bc_state_noise, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
@@ -96,6 +97,10 @@ METHODS = {
                             "--policy.termination_clock=true"]),
     "casil_skill_pos": ("CasIL, in-skill positions in the low level",
                         ["--config_path=configs/policy/casil.json", "--policy.step_positions=skill"]),
+    # The skill-local window's ablation: the low level's history runs across skill switches
+    # (`skill_local_history=false`) instead of starting afresh with each skill.
+    "casil_across_skills": ("CasIL, low-level window across skill switches",
+                            ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead

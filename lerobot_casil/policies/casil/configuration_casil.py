@@ -25,7 +25,7 @@ class CasILConfig(CommonPolicyConfig):
     Args:
         history_length: The longest skill-local history (in steps) the low-level transformer and the cognition
             generator see: the current step plus up to `history_length - 1` earlier steps of the *current*
-            skill (steps of earlier skills are masked out).
+            skill (steps of earlier skills are masked out), unless `skill_local_history` is False.
         priors_path: Cognition-prior file or folder (format and task matching: `lerobot_casil/priors.py`).
             None: `<dataset root>/cognition_priors/`, where `casil-collect` writes them.
         task_priors: {task string: [skill text, ...]}, filled from the prior files when training starts and
@@ -88,6 +88,12 @@ class CasILConfig(CommonPolicyConfig):
             where the state never reaches the skill's end. The actions never see it. False (default): the head
             judges from the skill's recent observations (a skill whose end state never comes runs until the
             `max_duration_factor` safety net).
+        skill_local_history: True (default, the paper's low level): the low level's window holds the current
+            skill's steps only and starts afresh at every skill switch, so each skill acts from what happened
+            since it began. False: its window runs across switches (the last `history_length` steps of the
+            episode, as flat BC reads them), so the first steps of a skill also see how the previous one ended;
+            the option token still says which skill to do, the losses are still on the current skill's frames,
+            and the cognition generator reads the current skill's steps either way. The ablation of the reset.
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
@@ -143,6 +149,7 @@ class CasILConfig(CommonPolicyConfig):
     text_embed_dim: int = 256
     lstm_hidden_dim: int = 128
     max_skill_steps: int = 512
+    skill_local_history: bool = True
 
     # Losses.
     cognition_weight: float = 1.0

@@ -334,7 +334,10 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             option_vec, ll_end, ll_valid, ll_steps = self.targets.overshoot(
                 w, option_vec, p.option_emb, cfg.termination_overshoot, cfg.max_skill_steps
             )
-        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, ll_valid, ll_steps)
+        # The low level reads the skill's own steps, or (the reset's ablation) every real frame of the window;
+        # its losses stay on the skill's frames, where its option token is the right one.
+        context = ll_valid if cfg.skill_local_history else w.in_window
+        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps)
 
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
         # Actions are learnt only on the frames of the skill the low level is conditioned on.
@@ -428,9 +431,12 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
         token = self.obs_encoder(obs, (b,))
         new = st.need_new
-        st.begin_skills(new)
+        st.begin_skills(new, keep_history=not cfg.skill_local_history)
         st.history, st.history_len, valid = push_history(st.history, st.history_len, token)
         steps = (st.elapsed[:, None] - st.slot_age[None]).clamp(0, cfg.max_skill_steps - 1)
+        # The active skill's own steps: the newest `elapsed + 1` slots (all of `valid` when the history resets at
+        # each switch). The generator always reads these, as in training.
+        in_skill = valid & (st.slot_age[None] <= st.elapsed[:, None])
 
         option_emb = st.option_emb
         if bool(new.any()):  # the envs whose skill ended: the generator (or a command) picks the next one
@@ -442,7 +448,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             if bool(lost.any()):
                 lost = lost & torch.tensor([not st.commanded[i] for i in idx.tolist()], device=device)
             logits, log_duration = self._cognition(
-                task, st.history[idx], valid[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
+                task, st.history[idx], in_skill[idx], steps[idx], st.status[idx], st.executed[idx], st.chain[idx],
                 ~lost, option_emb,
             )
             slot = logits.argmax(-1)
@@ -455,7 +461,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             st.record(idx, chosen, self.task_option_ids[task], self.task_option_valid[task])
             st.need_new = torch.zeros_like(new)
 
-        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
+        actions, log_remaining = self.low_level.act(st.first, st.history, in_skill if cfg.skill_local_history else valid,
+                                                    steps)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,

@@ -47,7 +47,8 @@ class RolloutState:
     elapsed: Tensor  # (B,) steps spent in the active skill
     duration: Tensor  # (B,) the generator's predicted duration H of the active skill
     need_new: Tensor  # (B,) bool: call the generator before the next action
-    history: Tensor  # (B, W, d) encoded observations of the active skill (right-aligned)
+    history: Tensor  # (B, W, d) encoded observations of the active skill, or of the episode without the
+    # skill-local reset (right-aligned)
     history_len: Tensor  # (B,) valid entries at the right end of `history`
     task: Tensor  # (B,) task id
     option_emb: Tensor  # (V, d) option embeddings (recomputed only when the weights change)
@@ -85,10 +86,12 @@ class RolloutState:
             lowest_at=zeros.clone(),
         )
 
-    def begin_skills(self, rows: Tensor) -> None:
-        """Reset the per-skill counters of the envs `rows` (B,) bool, whose new skill starts at this step."""
+    def begin_skills(self, rows: Tensor, keep_history: bool = False) -> None:
+        """Reset the per-skill counters of the envs `rows` (B,) bool, whose new skill starts at this step, and
+        their history unless `keep_history` (a window that runs across skill switches)."""
         self.elapsed = torch.where(rows, 0, self.elapsed)
-        self.history_len = torch.where(rows, 0, self.history_len)
+        if not keep_history:
+            self.history_len = torch.where(rows, 0, self.history_len)
         self.lowest_remaining = torch.where(rows, float("inf"), self.lowest_remaining)
         self.lowest_at = torch.where(rows, 0, self.lowest_at)
 

@@ -1,6 +1,7 @@
 """The skill-conditioned low level: a small causal transformer over the steps of the current skill.
 
-    [option + goal] [s_start] [s_start+1] ... [s_t]     (only the current skill's steps; earlier ones masked)
+    [option + goal] [s_start] [s_start+1] ... [s_t]     (only the current skill's steps; earlier ones masked,
+                                                          unless `skill_local_history` is off)
           │             │          │             │
           └─────── causal transformer (Decision-Transformer style) ───────┘
                         │          │             │
