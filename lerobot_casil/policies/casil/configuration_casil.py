@@ -93,7 +93,9 @@ class CasILConfig(CommonPolicyConfig):
             since it began. False: its window runs across switches (the last `history_length` steps of the
             episode, as flat BC reads them), so the first steps of a skill also see how the previous one ended;
             the option token still says which skill to do, the losses are still on the current skill's frames,
-            and the cognition generator reads the current skill's steps either way. The ablation of the reset.
+            and the cognition generator reads the current skill's steps either way. The ablation of the reset,
+            which suits skills longer than the window; where most skills are shorter than `history_length` the
+            reset leaves the low level only a few steps to read (docs/results/skills.md).
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
