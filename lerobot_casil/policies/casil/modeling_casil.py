@@ -434,9 +434,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         st.begin_skills(new, keep_history=not cfg.skill_local_history)
         st.history, st.history_len, valid = push_history(st.history, st.history_len, token)
         steps = (st.elapsed[:, None] - st.slot_age[None]).clamp(0, cfg.max_skill_steps - 1)
-        # The active skill's own steps: the newest `elapsed + 1` slots (all of `valid` when the history resets at
-        # each switch). The generator always reads these, as in training.
-        in_skill = valid & (st.slot_age[None] <= st.elapsed[:, None])
+        # The active skill's own steps, which the generator always reads (as in training): all of `valid` when the
+        # history resets at each switch, else its newest `elapsed + 1` slots.
+        in_skill = valid if cfg.skill_local_history else valid & (st.slot_age[None] <= st.elapsed[:, None])
 
         option_emb = st.option_emb
         if bool(new.any()):  # the envs whose skill ended: the generator (or a command) picks the next one
@@ -461,8 +461,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             st.record(idx, chosen, self.task_option_ids[task], self.task_option_valid[task])
             st.need_new = torch.zeros_like(new)
 
-        actions, log_remaining = self.low_level.act(st.first, st.history, in_skill if cfg.skill_local_history else valid,
-                                                    steps)
+        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
