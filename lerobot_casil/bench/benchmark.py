@@ -101,6 +101,10 @@ METHODS = {
     # (`skill_local_history=false`) instead of starting afresh with each skill.
     "casil_across_skills": ("CasIL, low-level window across skill switches",
                             ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false"]),
+    # ... with the steps of earlier skills marked by a learned segment embedding (`mark_earlier_skills`).
+    "casil_marked_skills": ("CasIL, window across switches, earlier skills marked",
+                            ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false",
+                             "--policy.mark_earlier_skills=true"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead

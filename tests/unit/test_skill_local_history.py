@@ -1,6 +1,7 @@
 """The low level's skill-local history (`skill_local_history`): its window starts afresh at every skill switch
 (the default) or runs across switches (the ablation), in training and at run time alike; the cognition generator
-reads the current skill's steps either way."""
+reads the current skill's steps either way. With `mark_earlier_skills` the steps of earlier skills in a window
+across switches carry a segment embedding of their own."""
 
 import numpy as np
 import pytest
@@ -9,14 +10,16 @@ from support.policies import make_casil, rollout, train_steps
 
 
 def _spy(policy, ends_at: set[int] | None = None):
-    """Record the number of valid history slots the low level and the generator get at each call. With `ends_at`,
-    the low level's steps-left estimate is 0 at those calls and 50 at the others, so a skill ends exactly there."""
-    low, gen = [], []
+    """Record the number of valid history slots the low level and the generator get at each call, and the low
+    level's `earlier` masks. With `ends_at`, the low level's steps-left estimate is 0 at those calls and 50 at
+    the others, so a skill ends exactly there."""
+    low, gen, marks = [], [], []
     act, decide = policy.low_level.act, policy._cognition
 
-    def low_level_act(first, tokens, valid, steps):
+    def low_level_act(first, tokens, valid, steps, earlier=None):
         low.append(valid.sum(1).tolist())
-        actions, log_remaining = act(first, tokens, valid, steps)
+        marks.append(None if earlier is None else earlier.sum(1).tolist())
+        actions, log_remaining = act(first, tokens, valid, steps, earlier)
         if ends_at is not None:
             log_remaining = torch.full_like(log_remaining, 0.0 if len(low) - 1 in ends_at else float(np.log1p(50)))
         return actions, log_remaining
@@ -26,14 +29,14 @@ def _spy(policy, ends_at: set[int] | None = None):
         return decide(task, tokens, valid, *args)
 
     policy.low_level.act, policy._cognition = low_level_act, cognition
-    return low, gen
+    return low, gen, marks
 
 
 @pytest.mark.parametrize("skill_local", [True, False])
 def test_at_run_time_the_window_resets_at_each_switch_only_when_skill_local(fetch_dataset, skill_local):
     policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=1000.0,
                               skill_local_history=skill_local)
-    low, gen = _spy(policy, ends_at={1, 7})  # skills start at steps 0, 2 and 8
+    low, gen, _ = _spy(policy, ends_at={1, 7})  # skills start at steps 0, 2 and 8
     rollout(policy, meta.stats, steps=12)
     assert gen == [[1]] * 3  # the generator reads the new skill's first step only
     expected = [1, 2, 1, 2, 3, 4, 4, 4, 1, 2, 3, 4] if skill_local else [1, 2, 3, 4, 4, 4, 4, 4, 4, 4, 4, 4]
@@ -51,9 +54,59 @@ def test_in_training_the_low_level_reads_the_skill_or_the_whole_window(fetch_dat
         return windows[-1]
 
     policy.targets.windows = spy
-    low, _ = _spy(policy)
+    low, _, _ = _spy(policy)
     train_steps(policy, meta, fetch_dataset, steps=2)
     for w, seen in zip(windows, low, strict=True):
         assert bool((w.in_window & ~w.valid).any())  # the batch has frames whose window reaches the previous skill
         expected = w.valid if skill_local else w.in_window
         assert seen == expected.sum(1).tolist()
+
+
+def test_at_run_time_the_marked_slots_are_the_earlier_skills_steps(fetch_dataset):
+    policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=1000.0,
+                              skill_local_history=False, mark_earlier_skills=True)
+    low, gen, marks = _spy(policy, ends_at={1, 7})  # skills start at steps 0, 2 and 8
+    rollout(policy, meta.stats, steps=12)
+    assert gen == [[1]] * 3
+    assert [row[0] for row in low] == [1, 2, 3, 4, 4, 4, 4, 4, 4, 4, 4, 4]
+    # The window's slots older than the active skill's start: none in the first skill, then the first skill's
+    # two steps fall out of the window as the second runs, and so on.
+    assert [row[0] for row in marks] == [0, 0, 2, 2, 1, 0, 0, 0, 3, 2, 1, 0]
+
+
+def test_in_training_the_marked_slots_are_the_frames_before_the_skill(fetch_dataset):
+    policy, meta = make_casil(fetch_dataset, history_length=4, termination_overshoot=0,
+                              skill_local_history=False, mark_earlier_skills=True)
+    windows, targets = [], policy.targets.windows
+
+    def spy(*args):
+        windows.append(targets(*args))
+        return windows[-1]
+
+    policy.targets.windows = spy
+    _, _, marks = _spy(policy)
+    train_steps(policy, meta, fetch_dataset, steps=2)
+    for w, marked in zip(windows, marks, strict=True):
+        assert bool((w.in_window & ~w.valid).any())
+        assert marked == (w.in_window & ~w.valid).sum(1).tolist()
+
+
+def test_the_mark_changes_what_the_low_level_reads(fetch_dataset):
+    """The same window, marked or not, gives other actions: the segment embedding reaches the transformer (a
+    low level that dropped the mark would act the same)."""
+    policy, _ = make_casil(fetch_dataset, history_length=4, skill_local_history=False, mark_earlier_skills=True)
+    low = policy.low_level.eval()
+    d = policy.config.dim_model
+    torch.manual_seed(0)
+    first, tokens = torch.randn(1, d), torch.randn(1, 4, d)
+    valid, steps = torch.ones(1, 4, dtype=torch.bool), torch.zeros(1, 4, dtype=torch.long)
+    unmarked, _ = low.act(first, tokens, valid, steps, torch.zeros_like(valid))
+    marked, _ = low.act(first, tokens, valid, steps, torch.tensor([[True, True, False, False]]))
+    assert not torch.allclose(unmarked[:, -1], marked[:, -1], atol=1e-5)
+    with pytest.raises(ValueError, match="earlier"):
+        low.act(first, tokens, valid, steps)
+
+
+def test_marking_needs_the_window_across_switches(fetch_dataset):
+    with pytest.raises(ValueError, match="skill_local_history=false"):
+        make_casil(fetch_dataset, mark_earlier_skills=True)

@@ -96,6 +96,10 @@ class CasILConfig(CommonPolicyConfig):
             and the cognition generator reads the current skill's steps either way. The ablation of the reset,
             which suits skills longer than the window; where most skills are shorter than `history_length` the
             reset leaves the low level only a few steps to read (docs/results/skills.md).
+        mark_earlier_skills: Only with `skill_local_history=False`: each step of the low level's window also
+            carries a learned segment embedding that says whether it belongs to the current skill or to an
+            earlier one, so the window runs across switches and the low level still knows where its skill
+            began. False (default): the steps are not marked.
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
@@ -152,6 +156,7 @@ class CasILConfig(CommonPolicyConfig):
     lstm_hidden_dim: int = 128
     max_skill_steps: int = 512
     skill_local_history: bool = True
+    mark_earlier_skills: bool = False
 
     # Losses.
     cognition_weight: float = 1.0
@@ -177,6 +182,10 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"aligner must be one of {tuple(ALIGNER_TYPES)}, got {self.aligner!r}")
         if self.alignment_neighbours < 0:
             raise ValueError(f"alignment_neighbours must be >= 0 (0: no refinement), got {self.alignment_neighbours}")
+        if self.mark_earlier_skills and self.skill_local_history:
+            raise ValueError("mark_earlier_skills=true marks the steps of earlier skills in the low level's window, "
+                             "which only holds them with skill_local_history=false; set that too, or leave "
+                             "mark_earlier_skills off")
         if self.cognition_weight < 0:
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
         if self.termination_overshoot < 0:

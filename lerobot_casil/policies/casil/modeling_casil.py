@@ -337,7 +337,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         # The low level reads the skill's own steps, or (the reset's ablation) every real frame of the window;
         # its losses stay on the skill's frames, where its option token is the right one.
         context = ll_valid if cfg.skill_local_history else w.in_window
-        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps)
+        earlier = w.in_window & ~ll_valid if cfg.mark_earlier_skills else None  # frames before the skill's start
+        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps,
+                                                earlier)
 
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
         # Actions are learnt only on the frames of the skill the low level is conditioned on.
@@ -461,7 +463,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             st.record(idx, chosen, self.task_option_ids[task], self.task_option_valid[task])
             st.need_new = torch.zeros_like(new)
 
-        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps)
+        earlier = valid & ~in_skill if cfg.mark_earlier_skills else None
+        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps, earlier)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,

@@ -13,6 +13,10 @@ The steps carry their slot in the window (0 .. W-1, the current step last; `step
 default), or with `step_positions="skill"` their index inside the skill, which lets the actions follow the
 skill's clock. With window positions (or the state-read head) and `termination_clock` the in-skill step reaches
 the steps-left head alone: an embedding of it is added to the head's input.
+
+With the window running across skill switches (`skill_local_history` off) and `mark_earlier_skills`, every step
+also carries a segment embedding, "earlier skill" or "current skill" (as BERT marks its two sentences), so the
+transformer can tell the steps the option token speaks for from those that only say how the last skill ended.
 """
 
 import torch
@@ -46,16 +50,24 @@ class SkillPolicy(nn.Module):
             self.remaining_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 1))
         else:
             self.remaining_head = nn.Linear(d, 1)
+        # Segment 0: a step of the current skill, 1: of an earlier one (only without the skill-local reset).
+        self.segment = nn.Embedding(2, d) if config.mark_earlier_skills else None
 
     def condition(self, option: Tensor, goal_text: Tensor) -> Tensor:
         """The first token: option (B, d) plus the projected goal text (B, Dt). Fixed for a whole skill."""
         return option + self.goal_proj(goal_text)
 
-    def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor) -> tuple[Tensor, Tensor]:
+    def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor,
+            earlier: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W).
         `obs_steps` are in-skill step indices (clamped by the callers): the positions with in-skill positions,
         else only the clock's input; window positions are the slots of the right-aligned window (its last slot
-        is the current step, in training and at run time alike)."""
+        is the current step, in training and at run time alike). `earlier` (B, W) bool: the slots that hold an
+        earlier skill's steps (read only with `mark_earlier_skills`)."""
+        if self.segment is not None:
+            if earlier is None:
+                raise ValueError("mark_earlier_skills needs the `earlier` mask of the window's slots")
+            obs_tokens = obs_tokens + self.segment(earlier.long())
         positions = obs_steps
         if self.window_positions:
             positions = self.slot_steps[-obs_tokens.shape[1]:].expand(obs_tokens.shape[0], -1)
@@ -67,6 +79,7 @@ class SkillPolicy(nn.Module):
         return self.action_head(h), self.remaining_head(head_input).squeeze(-1)
 
     def forward(
-        self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor
+        self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor,
+        earlier: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        return self.act(self.condition(option, goal_text), obs_tokens, obs_valid, obs_steps)
+        return self.act(self.condition(option, goal_text), obs_tokens, obs_valid, obs_steps, earlier)
