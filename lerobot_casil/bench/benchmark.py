@@ -97,11 +97,14 @@ METHODS = {
                             "--policy.termination_clock=true"]),
     "casil_skill_pos": ("CasIL, in-skill positions in the low level",
                         ["--config_path=configs/policy/casil.json", "--policy.step_positions=skill"]),
-    # The skill-local window's ablation: the low level's history runs across skill switches
-    # (`skill_local_history=false`) instead of starting afresh with each skill.
+    # The low level's window (`skill_local_history`, `mark_earlier_skills`). The default (method `casil`, since
+    # session 39): the window runs across skill switches and marks the earlier skills' steps; `casil` cells made
+    # before that are the paper's skill-local reset, `casil_skill_local`.
+    "casil_skill_local": ("CasIL, skill-local low-level window (reset at each switch)",
+                          ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=true"]),
     "casil_across_skills": ("CasIL, low-level window across skill switches",
-                            ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false"]),
-    # ... with the steps of earlier skills marked by a learned segment embedding (`mark_earlier_skills`).
+                            ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false",
+                             "--policy.mark_earlier_skills=false"]),
     "casil_marked_skills": ("CasIL, window across switches, earlier skills marked",
                             ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false",
                              "--policy.mark_earlier_skills=true"]),

@@ -66,7 +66,9 @@ def test_unknown_task_in_multi_task_policy_raises(trained):
 
 def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trained):
     """select_action keeps encoded observations and per-episode option embeddings between steps; recomputing
-    each step from the raw observations of the current skill (no cache) must give the same actions and options."""
+    each step from the raw observations (no cache) must give the same actions and options: the generator reads
+    the current skill's steps, the low level (the default window across switches) the episode's last W steps
+    with those of earlier skills marked."""
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -80,7 +82,7 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
     env = FetchPickPlaceEnv()
     obs, _ = env.reset(seed=5)
     policy.reset()
-    seen, longest, switches = [], 0, 0
+    seen, longest, switches, marked_any = [], 0, 0, False
     for _ in range(40):
         batch = pre({**preprocess_observation({k: v[None] for k, v in obs.items()}), "task": [env.task]})
         cached = policy.select_action(batch)
@@ -94,6 +96,12 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
             n = tokens.shape[1]
             tokens = torch.cat([torch.zeros(1, w - n, cfg.dim_model), tokens], dim=1)  # right-aligned
             valid = (torch.arange(w) >= w - n)[None]
+            recent = torch.cat([policy.obs_encoder(o, (1,)) for o in seen[-w:]])[None]  # the episode's last W
+            m = recent.shape[1]
+            recent = torch.cat([torch.zeros(1, w - m, cfg.dim_model), recent], dim=1)
+            in_window = (torch.arange(w) >= w - m)[None]
+            earlier = in_window & ~valid
+            marked_any = marked_any or bool(earlier.any())
             steps = (elapsed - 1 - (w - 1 - torch.arange(w))).clamp(0, cfg.max_skill_steps - 1)[None]
             option_emb = policy.option_embeddings()
             task = st.task
@@ -105,10 +113,13 @@ def test_cached_rollout_equals_recomputing_every_step_from_raw_observations(trai
                 logits, _ = policy._cognition(task, tokens, valid, steps, before, executed, torch.tensor([chain - 1]),
                                               torch.tensor([True]), option_emb)
                 assert int(policy.task_option_ids[task, logits.argmax(-1)]) == option
-            actions, _ = policy.low_level(option_emb[[option]], policy.goal_text_emb[task], tokens, valid, steps)
+            assert cfg.marks_earlier_skills
+            actions, _ = policy.low_level(option_emb[[option]], policy.goal_text_emb[task], recent, in_window, steps,
+                                          earlier)
         torch.testing.assert_close(cached, actions[:, -1], rtol=1e-5, atol=1e-6)
         obs, *_ = env.step(policy_action_to_env(cached, meta))
     assert longest > w and switches >= 2, (longest, switches)  # the window slid and skills switched
+    assert marked_any
 
 
 def policy_action_to_env(action, meta):
@@ -200,7 +211,9 @@ def _remaining_just_past_skill_ends(policy, meta, root) -> float:
         option_vec, _, valid, steps = targets.overshoot(w, p.option_emb[w.option], p.option_emb,
                                                         policy.config.termination_overshoot,
                                                         policy.config.max_skill_steps, share=1.0)
-        _, log_remaining = policy.low_level(option_vec, policy.goal_text_emb[w.task], p.tokens, valid, steps)
+        context, earlier = policy.low_level_window(w.in_window, valid)
+        _, log_remaining = policy.low_level(option_vec, policy.goal_text_emb[w.task], p.tokens, context, steps,
+                                            earlier)
     return float(torch.expm1(log_remaining[:, -1]).mean())
 
 

@@ -122,7 +122,7 @@ def _skill_policy(termination_input: str, step_positions: str = "skill", termina
 
     cfg = CasILConfig(text_encoder="hashing", termination_input=termination_input, dropout=0.0,
                       task_priors={"t": ["a", "b"]}, step_positions=step_positions,
-                      termination_clock=termination_clock)
+                      termination_clock=termination_clock, skill_local_history=True)  # a window of one skill
     cfg.text_feature_dim = 16
     torch.manual_seed(0)
     return SkillPolicy(cfg, action_dim=3).eval(), cfg

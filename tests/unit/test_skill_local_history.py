@@ -35,7 +35,7 @@ def _spy(policy, ends_at: set[int] | None = None):
 @pytest.mark.parametrize("skill_local", [True, False])
 def test_at_run_time_the_window_resets_at_each_switch_only_when_skill_local(fetch_dataset, skill_local):
     policy, meta = make_casil(fetch_dataset, history_length=4, max_duration_factor=1000.0,
-                              skill_local_history=skill_local)
+                              skill_local_history=skill_local, mark_earlier_skills=False)
     low, gen, _ = _spy(policy, ends_at={1, 7})  # skills start at steps 0, 2 and 8
     rollout(policy, meta.stats, steps=12)
     assert gen == [[1]] * 3  # the generator reads the new skill's first step only
@@ -107,6 +107,27 @@ def test_the_mark_changes_what_the_low_level_reads(fetch_dataset):
         low.act(first, tokens, valid, steps)
 
 
-def test_marking_needs_the_window_across_switches(fetch_dataset):
-    with pytest.raises(ValueError, match="skill_local_history=false"):
-        make_casil(fetch_dataset, mark_earlier_skills=True)
+def test_the_skill_local_window_has_nothing_to_mark(fetch_dataset):
+    policy, _ = make_casil(fetch_dataset, skill_local_history=True, mark_earlier_skills=True)
+    assert policy.low_level.segment is None
+    assert make_casil(fetch_dataset)[0].low_level.segment is not None  # the default marks
+
+
+def test_a_checkpoint_from_before_the_marks_loads_as_the_skill_local_low_level(fetch_dataset, tmp_path):
+    """Checkpoints written before the window ran across switches (config.json without the two fields) load with
+    the skill-local window they were trained with, and act as they did."""
+    import json
+
+    from lerobot_casil.policies.casil.modeling_casil import CasILPolicy
+
+    policy, meta = make_casil(fetch_dataset, skill_local_history=True, mark_earlier_skills=False)
+    policy.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    for key in ("skill_local_history", "mark_earlier_skills"):
+        del config[key]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    loaded = CasILPolicy.from_pretrained(tmp_path)
+    assert loaded.config.skill_local_history and loaded.low_level.segment is None
+    expected, _ = rollout(policy.eval(), meta.stats, steps=6)
+    actions, _ = rollout(loaded.eval(), meta.stats, steps=6)
+    np.testing.assert_allclose(actions, expected, atol=1e-6)

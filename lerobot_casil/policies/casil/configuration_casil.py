@@ -23,9 +23,9 @@ class CasILConfig(CommonPolicyConfig):
     CPU; the paper's 2048-d LSTM memory is 128 here.
 
     Args:
-        history_length: The longest skill-local history (in steps) the low-level transformer and the cognition
-            generator see: the current step plus up to `history_length - 1` earlier steps of the *current*
-            skill (steps of earlier skills are masked out), unless `skill_local_history` is False.
+        history_length: The window (in steps) the low-level transformer and the cognition generator read:
+            the current step and up to `history_length - 1` earlier ones. The generator reads only the current
+            skill's steps; the low level reads earlier skills' steps too, unless `skill_local_history`.
         priors_path: Cognition-prior file or folder (format and task matching: `lerobot_casil/priors.py`).
             None: `<dataset root>/cognition_priors/`, where `casil-collect` writes them.
         task_priors: {task string: [skill text, ...]}, filled from the prior files when training starts and
@@ -88,18 +88,19 @@ class CasILConfig(CommonPolicyConfig):
             where the state never reaches the skill's end. The actions never see it. False (default): the head
             judges from the skill's recent observations (a skill whose end state never comes runs until the
             `max_duration_factor` safety net).
-        skill_local_history: True (default, the paper's low level): the low level's window holds the current
-            skill's steps only and starts afresh at every skill switch, so each skill acts from what happened
-            since it began. False: its window runs across switches (the last `history_length` steps of the
-            episode, as flat BC reads them), so the first steps of a skill also see how the previous one ended;
-            the option token still says which skill to do, the losses are still on the current skill's frames,
-            and the cognition generator reads the current skill's steps either way. The ablation of the reset,
-            which suits skills longer than the window; where most skills are shorter than `history_length` the
-            reset leaves the low level only a few steps to read (docs/results/skills.md).
-        mark_earlier_skills: Only with `skill_local_history=False`: each step of the low level's window also
-            carries a learned segment embedding that says whether it belongs to the current skill or to an
-            earlier one, so the window runs across switches and the low level still knows where its skill
-            began. False (default): the steps are not marked.
+        skill_local_history: False (default): the low level's window runs across skill switches (the last
+            `history_length` steps of the episode, as flat BC reads them), so the first steps of a skill also
+            see how the previous one ended; the option token says which skill to do, the action and steps-left
+            losses stay on the current skill's frames, and the cognition generator reads the current skill's
+            steps either way. With `mark_earlier_skills` (default) the steps of earlier skills are marked as
+            such. True: the paper's skill-local low level, whose window holds only the current skill's steps
+            and starts afresh at every switch; where skills are shorter than `history_length` that leaves the
+            low level a few steps to read (docs/results/skills.md).
+        mark_earlier_skills: Each step of the low level's window carries a learned segment embedding that says
+            whether it belongs to the current skill or to an earlier one, so the window runs across switches and
+            the low level still knows where its skill began (default True). No effect with
+            `skill_local_history=True`, whose window holds only the current skill's steps. False: the steps are
+            not marked.
         termination_threshold: At run time a skill ends when the low level predicts fewer than this many
             remaining steps (or fewer than `termination_fraction` of the skill's length, if that is more).
             In steps, so keep it well under the shortest skill: a threshold near the length of a short skill
@@ -155,8 +156,8 @@ class CasILConfig(CommonPolicyConfig):
     text_embed_dim: int = 256
     lstm_hidden_dim: int = 128
     max_skill_steps: int = 512
-    skill_local_history: bool = True
-    mark_earlier_skills: bool = False
+    skill_local_history: bool = False
+    mark_earlier_skills: bool = True
 
     # Losses.
     cognition_weight: float = 1.0
@@ -176,16 +177,17 @@ class CasILConfig(CommonPolicyConfig):
     recognise_when_lost: bool = False
     skill_order: list[str] = field(default_factory=list)
 
+    @property
+    def marks_earlier_skills(self) -> bool:
+        """The low level's window holds earlier skills' steps and marks them."""
+        return self.mark_earlier_skills and not self.skill_local_history
+
     def __post_init__(self):
         super().__post_init__()
         if self.aligner not in ALIGNER_TYPES:  # the registry, so an aligner registered by other code counts too
             raise ValueError(f"aligner must be one of {tuple(ALIGNER_TYPES)}, got {self.aligner!r}")
         if self.alignment_neighbours < 0:
             raise ValueError(f"alignment_neighbours must be >= 0 (0: no refinement), got {self.alignment_neighbours}")
-        if self.mark_earlier_skills and self.skill_local_history:
-            raise ValueError("mark_earlier_skills=true marks the steps of earlier skills in the low level's window, "
-                             "which only holds them with skill_local_history=false; set that too, or leave "
-                             "mark_earlier_skills off")
         if self.cognition_weight < 0:
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
         if self.termination_overshoot < 0:

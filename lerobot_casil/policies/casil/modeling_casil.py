@@ -78,7 +78,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = CasILConfig
     name = "casil"
     # Checkpoints from before these fields existed were trained with in-skill step positions.
-    legacy_field_values = {"step_positions": "skill", "termination_clock": False}
+    legacy_field_values = {"step_positions": "skill", "termination_clock": False, "skill_local_history": True,
+                           "mark_earlier_skills": False}
 
     def __init__(self, config: CasILConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         if not isinstance(config, CasILConfig):  # e.g. CasILPolicy.from_pretrained(<a bc or act checkpoint>)
@@ -285,6 +286,15 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         return cached[1]
 
     # ------------------------------------------------------------------ training
+    def low_level_window(self, in_window: Tensor, in_skill: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(valid slots, earlier-skill marks or None) of the low level's window, from its real frames and those
+        of the current skill (both (B, W) bool; the same in training and at run time): the skill's own steps
+        with the skill-local reset, else every real frame, with the earlier skills' ones marked when
+        `mark_earlier_skills`."""
+        if self.config.skill_local_history:
+            return in_skill, None
+        return in_window, (in_window & ~in_skill) if self.config.mark_earlier_skills else None
+
     def _cognition_pass(self, batch: dict[str, Tensor], chain_dropout: float = 0.0) -> CognitionPass:
         """Aligned targets of the batch's frames, their skill-local windows and the generator's output."""
         if self.targets is None:
@@ -334,10 +344,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             option_vec, ll_end, ll_valid, ll_steps = self.targets.overshoot(
                 w, option_vec, p.option_emb, cfg.termination_overshoot, cfg.max_skill_steps
             )
-        # The low level reads the skill's own steps, or (the reset's ablation) every real frame of the window;
-        # its losses stay on the skill's frames, where its option token is the right one.
-        context = ll_valid if cfg.skill_local_history else w.in_window
-        earlier = w.in_window & ~ll_valid if cfg.mark_earlier_skills else None  # frames before the skill's start
+        # Its losses stay on the skill's frames, where its option token is the right one.
+        context, earlier = self.low_level_window(w.in_window, ll_valid)
         actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps,
                                                 earlier)
 
@@ -463,8 +471,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             st.record(idx, chosen, self.task_option_ids[task], self.task_option_valid[task])
             st.need_new = torch.zeros_like(new)
 
-        earlier = valid & ~in_skill if cfg.mark_earlier_skills else None
-        actions, log_remaining = self.low_level.act(st.first, st.history, valid, steps, earlier)
+        context, earlier = self.low_level_window(valid, in_skill)
+        actions, log_remaining = self.low_level.act(st.first, st.history, context, steps, earlier)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,

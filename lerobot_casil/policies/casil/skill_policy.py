@@ -1,11 +1,11 @@
-"""The skill-conditioned low level: a small causal transformer over the steps of the current skill.
+"""The skill-conditioned low level: a small causal transformer over the recent steps, conditioned on the skill.
 
-    [option + goal] [s_start] [s_start+1] ... [s_t]     (only the current skill's steps; earlier ones masked,
-                                                          unless `skill_local_history` is off)
-          │             │          │             │
-          └─────── causal transformer (Decision-Transformer style) ───────┘
-                        │          │             │
-                   action, steps left (log(1 + remaining)) at every step
+    [option + goal] [s_t-W+1] ... [s_start-1] [s_start] ... [s_t]    (the last W steps of the episode)
+                     + "earlier"  ...  "earlier"  + "current" ... "current"   (segment embeddings)
+          │             │                 │           │             │
+          └─────────── causal transformer (Decision-Transformer style) ──────────┘
+                                                      │             │
+                   action, steps left (log(1 + remaining)) at every step of the current skill
 
 With `termination_input="state"` the steps-left head skips the transformer: it reads [option + goal] and the
 current step's observation token alone, so it cannot count the skill's steps and has to judge from the state.
@@ -14,9 +14,9 @@ default), or with `step_positions="skill"` their index inside the skill, which l
 skill's clock. With window positions (or the state-read head) and `termination_clock` the in-skill step reaches
 the steps-left head alone: an embedding of it is added to the head's input.
 
-With the window running across skill switches (`skill_local_history` off) and `mark_earlier_skills`, every step
-also carries a segment embedding, "earlier skill" or "current skill" (as BERT marks its two sentences), so the
-transformer can tell the steps the option token speaks for from those that only say how the last skill ended.
+The segment embeddings (`mark_earlier_skills`) tell the transformer which steps the option token speaks for and
+which only say how the last skill ended, as BERT marks its two sentences. With `skill_local_history` (the paper's
+low level) the window holds only the current skill's steps, and is emptied at each switch.
 """
 
 import torch
@@ -28,7 +28,8 @@ from lerobot_casil.policies.common.sequence import CausalStepTransformer
 
 
 class SkillPolicy(nn.Module):
-    """Low level: causal transformer over [option token, s_start, ..., s_t] of the current skill."""
+    """Low level: causal transformer over [option token, recent steps] (the current skill's, or the episode's with
+    the earlier skills' steps marked)."""
 
     def __init__(self, config: CasILConfig, action_dim: int):
         super().__init__()
@@ -51,7 +52,7 @@ class SkillPolicy(nn.Module):
         else:
             self.remaining_head = nn.Linear(d, 1)
         # Segment 0: a step of the current skill, 1: of an earlier one (only without the skill-local reset).
-        self.segment = nn.Embedding(2, d) if config.mark_earlier_skills else None
+        self.segment = nn.Embedding(2, d) if config.marks_earlier_skills else None
 
     def condition(self, option: Tensor, goal_text: Tensor) -> Tensor:
         """The first token: option (B, d) plus the projected goal text (B, Dt). Fixed for a whole skill."""
