@@ -43,10 +43,9 @@ def test_at_run_time_the_window_resets_at_each_switch_only_when_skill_local(fetc
     assert [row[0] for row in low] == expected
 
 
-@pytest.mark.parametrize("skill_local", [True, False])
-def test_in_training_the_low_level_reads_the_skill_or_the_whole_window(fetch_dataset, skill_local):
-    policy, meta = make_casil(fetch_dataset, history_length=4, termination_overshoot=0,
-                              skill_local_history=skill_local)
+def _trained_windows(root, **overrides):
+    """Two training steps of a 4-step-window policy: the batches' windows and what the low level got."""
+    policy, meta = make_casil(root, history_length=4, termination_overshoot=0, **overrides)
     windows, targets = [], policy.targets.windows
 
     def spy(*args):
@@ -54,12 +53,21 @@ def test_in_training_the_low_level_reads_the_skill_or_the_whole_window(fetch_dat
         return windows[-1]
 
     policy.targets.windows = spy
-    low, _, _ = _spy(policy)
-    train_steps(policy, meta, fetch_dataset, steps=2)
-    for w, seen in zip(windows, low, strict=True):
+    low, _, marks = _spy(policy)
+    train_steps(policy, meta, root, steps=2)
+    return windows, low, marks
+
+
+@pytest.mark.parametrize("skill_local, marked", [(True, False), (False, False), (False, True)])
+def test_in_training_the_low_level_reads_the_skill_or_the_whole_window(fetch_dataset, skill_local, marked):
+    windows, low, marks = _trained_windows(fetch_dataset, skill_local_history=skill_local,
+                                           mark_earlier_skills=marked)
+    for w, seen, mark in zip(windows, low, marks, strict=True):
         assert bool((w.in_window & ~w.valid).any())  # the batch has frames whose window reaches the previous skill
         expected = w.valid if skill_local else w.in_window
         assert seen == expected.sum(1).tolist()
+        # The marked slots: the real frames before the skill's start.
+        assert mark == ((w.in_window & ~w.valid).sum(1).tolist() if marked else None)
 
 
 def test_at_run_time_the_marked_slots_are_the_earlier_skills_steps(fetch_dataset):
@@ -72,23 +80,6 @@ def test_at_run_time_the_marked_slots_are_the_earlier_skills_steps(fetch_dataset
     # The window's slots older than the active skill's start: none in the first skill, then the first skill's
     # two steps fall out of the window as the second runs, and so on.
     assert [row[0] for row in marks] == [0, 0, 2, 2, 1, 0, 0, 0, 3, 2, 1, 0]
-
-
-def test_in_training_the_marked_slots_are_the_frames_before_the_skill(fetch_dataset):
-    policy, meta = make_casil(fetch_dataset, history_length=4, termination_overshoot=0,
-                              skill_local_history=False, mark_earlier_skills=True)
-    windows, targets = [], policy.targets.windows
-
-    def spy(*args):
-        windows.append(targets(*args))
-        return windows[-1]
-
-    policy.targets.windows = spy
-    _, _, marks = _spy(policy)
-    train_steps(policy, meta, fetch_dataset, steps=2)
-    for w, marked in zip(windows, marks, strict=True):
-        assert bool((w.in_window & ~w.valid).any())
-        assert marked == (w.in_window & ~w.valid).sum(1).tolist()
 
 
 def test_the_mark_changes_what_the_low_level_reads(fetch_dataset):
