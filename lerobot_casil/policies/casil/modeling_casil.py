@@ -77,7 +77,8 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
 
     config_class = CasILConfig
     name = "casil"
-    # Checkpoints from before these fields existed were trained with in-skill step positions.
+    # Checkpoints from before these fields existed were trained with in-skill step positions and the skill-local
+    # window (reset at each skill switch).
     legacy_field_values = {"step_positions": "skill", "termination_clock": False, "skill_local_history": True,
                            "mark_earlier_skills": False}
 
@@ -285,7 +286,6 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             self._tables_cache = cached = (key, self.option_embeddings())
         return cached[1]
 
-    # ------------------------------------------------------------------ training
     def low_level_window(self, in_window: Tensor, in_skill: Tensor) -> tuple[Tensor, Tensor | None]:
         """(valid slots, earlier-skill marks or None) of the low level's window, from its real frames and those
         of the current skill (both (B, W) bool; the same in training and at run time): the skill's own steps
@@ -293,8 +293,9 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         `mark_earlier_skills`."""
         if self.config.skill_local_history:
             return in_skill, None
-        return in_window, (in_window & ~in_skill) if self.config.mark_earlier_skills else None
+        return in_window, (in_window & ~in_skill) if self.config.marks_earlier_skills else None
 
+    # ------------------------------------------------------------------ training
     def _cognition_pass(self, batch: dict[str, Tensor], chain_dropout: float = 0.0) -> CognitionPass:
         """Aligned targets of the batch's frames, their skill-local windows and the generator's output."""
         if self.targets is None:
