@@ -345,7 +345,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             option_vec, ll_end, ll_valid, ll_steps = self.targets.overshoot(
                 w, option_vec, p.option_emb, cfg.termination_overshoot, cfg.max_skill_steps
             )
-        # Its losses stay on the skill's frames, where its option token is the right one.
+        # The low level's losses stay on the skill's frames, where its option token is the right one.
         context, earlier = self.low_level_window(w.in_window, ll_valid)
         actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps,
                                                 earlier)
