@@ -9,19 +9,15 @@ No skills, no option, no cognition priors.
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION
-from torch import Tensor, nn
+from torch import Tensor
 
 from lerobot_casil.policies.bc.configuration_bc import BCConfig
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
-from lerobot_casil.policies.common.sequence import (
-    CausalStepTransformer,
-    masked_action_loss,
-    push_history,
-    window_validity,
-)
+from lerobot_casil.policies.common.action_head import ActionHead
+from lerobot_casil.policies.common.sequence import CausalStepTransformer, push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 
 
@@ -44,7 +40,7 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         self.body = CausalStepTransformer(
             d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout, window=w, max_steps=w
         )
-        self.action_head = nn.Linear(d, config.action_feature.shape[0])
+        self.action_head = ActionHead(d, config.action_feature.shape[0], config.action_loss, config.action_mixtures)
         self.register_buffer("slot_steps", torch.arange(w), persistent=False)
         self._frames = training_frame_memory(config, dataset_meta)
         self._register_load_state_dict_pre_hook(rename_legacy_task_table)
@@ -53,7 +49,8 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
     def get_optim_params(self) -> dict:
         return self.parameters()
 
-    def _actions(self, goal: Tensor, tokens: Tensor, valid: Tensor) -> Tensor:
+    def _head(self, goal: Tensor, tokens: Tensor, valid: Tensor) -> Tensor:
+        """The action head's output at every step of the window (B, W, out); `action_head.actions` reads it."""
         steps = self.slot_steps.expand(tokens.shape[0], -1)
         return self.action_head(self.body(goal, tokens, valid, steps))
 
@@ -65,8 +62,8 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         target = target.reshape(b, w, -1)
         valid = window_validity(batch, b, w, target.device)
         tokens = self.obs_encoder(observation_inputs(batch), (b, w))
-        actions = self._actions(self.goal(batch, b, target.device), tokens, valid)
-        loss = masked_action_loss(actions, target, valid, self.config.action_loss)
+        head_out = self._head(self.goal(batch, b, target.device), tokens, valid)
+        loss = self.action_head.loss(head_out, target, valid)
         return loss, {"action_loss": loss.item()}
 
     def reset(self):
@@ -96,7 +93,7 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         history, history_len, valid = push_history(history, history_len, token)  # new tensors, inputs unchanged
         if commit:
             self._history, self._history_len, self._goal = history, history_len, goal
-        return self._actions(goal, history, valid)[:, -1:]
+        return self.action_head.actions(self._head(goal, history, valid)[:, -1:])
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -45,7 +45,7 @@ from lerobot_casil.policies.casil.targets import FrameTargets, SkillWindows
 from lerobot_casil.policies.common.encoders import GLU, ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.history import FrameMemory, training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointError, CheckpointLoadingMixin
-from lerobot_casil.policies.common.sequence import masked_action_loss, push_history, window_validity
+from lerobot_casil.policies.common.sequence import push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
 from lerobot_casil.priors import (
     DATASET_PRIORS_DIRNAME,
@@ -347,12 +347,12 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             )
         # The low level's losses stay on the skill's frames, where its option token is the right one.
         context, earlier = self.low_level_window(w.in_window, ll_valid)
-        actions, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps,
+        head_out, log_remaining = self.low_level(option_vec, self.goal_text_emb[w.task], p.tokens, context, ll_steps,
                                                 earlier)
 
         target = batch[ACTION].reshape(b, cfg.history_length, -1)
         # Actions are learnt only on the frames of the skill the low level is conditioned on.
-        action_loss = masked_action_loss(actions, target, ll_valid & (w.frames < ll_end[:, None]), cfg.action_loss)
+        action_loss = self.low_level.action_head.loss(head_out, target, ll_valid & (w.frames < ll_end[:, None]))
         remaining = torch.log1p((ll_end[:, None] - 1 - w.frames).clamp(min=0).float())  # 0 on and past the last frame
         mask = ll_valid.float()
         remaining_loss = (((log_remaining - remaining) ** 2) * mask).sum() / mask.sum().clamp(min=1.0)
@@ -473,14 +473,14 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             st.need_new = torch.zeros_like(new)
 
         context, earlier = self.low_level_window(valid, in_skill)
-        actions, log_remaining = self.low_level.act(st.first, st.history, context, steps, earlier)
+        head_out, log_remaining = self.low_level.act(st.first, st.history, context, steps, earlier)
         st.elapsed = st.elapsed + 1
         remaining = torch.expm1(log_remaining[:, -1])
         st.need_new = st.skill_ended(remaining, cfg.termination_threshold, cfg.termination_fraction,
                                        cfg.max_duration_factor, cfg.recognise_when_lost, cfg.stall_patience)
         if commit:
             self._state = st
-        return actions[:, -1:]
+        return self.low_level.action_head.actions(head_out[:, -1:])
 
     @torch.inference_mode()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

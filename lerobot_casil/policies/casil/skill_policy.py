@@ -23,6 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+from lerobot_casil.policies.common.action_head import ActionHead
 from lerobot_casil.policies.common.encoders import GLU
 from lerobot_casil.policies.common.sequence import CausalStepTransformer
 
@@ -39,7 +40,7 @@ class SkillPolicy(nn.Module):
             d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout,
             window=config.history_length, max_steps=config.max_skill_steps,
         )
-        self.action_head = nn.Linear(d, action_dim)
+        self.action_head = ActionHead(d, action_dim, config.action_loss, config.action_mixtures)
         self.window_positions = config.step_positions == "window"
         self.register_buffer("slot_steps", torch.arange(config.history_length), persistent=False)
         self.remaining_from_state = config.termination_input == "state"
@@ -60,7 +61,9 @@ class SkillPolicy(nn.Module):
 
     def act(self, first: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor,
             earlier: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """first (B, d), obs_* (B, W, ...) -> actions (B, W, A), log(1 + remaining steps) (B, W).
+        """first (B, d), obs_* (B, W, ...) -> action head output (B, W, out), log(1 + remaining steps) (B, W).
+        The head's output is the actions (B, W, A) with a regression loss; `action_head.actions` reads them in
+        every case.
         `obs_steps` are in-skill step indices (clamped by the callers): the positions with in-skill positions,
         else only the clock's input; window positions are the slots of the right-aligned window (its last slot
         is the current step, in training and at run time alike). `earlier` (B, W) bool: the slots that hold an

@@ -6,6 +6,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig, OptimizerConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_casil.policies.common.action_head import ACTION_LOSSES
 from lerobot_casil.text import MINILM_ID
 
 
@@ -55,7 +56,11 @@ class CommonPolicyConfig(PreTrainedConfig):
             little off the demos' states, where its own rollouts drift (aimed at the covariate shift of few demos;
             on the benchmark envs it did not help: docs/history.md). Targets are not noised; evaluation and
             `select_action` see the inputs as they are. 0: off.
-        action_loss: "mse" or "l1" regression of the (normalised) actions; H-BC uses a Gaussian likelihood.
+        action_loss: How the action head is trained (`lerobot_casil.policies.common.action_head`): "mse" or
+            "l1" regression of the (normalised) actions, or "gmm", the log-likelihood of a mixture of
+            `action_mixtures` Gaussians, acting by the mean of the component most likely in that state (for
+            demos that do different things from about the same state). H-BC uses its own Gaussian likelihood.
+        action_mixtures: Components of the "gmm" action head (no effect with "mse" / "l1").
         optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
         optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
             gives LeRobot's plain `adam` (for a device without the fused kernel).
@@ -86,6 +91,7 @@ class CommonPolicyConfig(PreTrainedConfig):
     dropout: float = 0.1
     state_noise_std: float = 0.0
     action_loss: str = "mse"
+    action_mixtures: int = 5
 
     optimizer_lr: float = 5e-4
     optimizer_weight_decay: float = 0.0
@@ -110,8 +116,10 @@ class CommonPolicyConfig(PreTrainedConfig):
             raise ValueError(f"{name}: state_noise_std must be >= 0, got {self.state_noise_std}")
         if self.n_layers < 1:
             raise ValueError(f"{name}: n_layers must be >= 1, got {self.n_layers}")
-        if self.action_loss not in ("mse", "l1"):
-            raise ValueError(f"{name}: action_loss must be 'mse' or 'l1', got {self.action_loss!r}")
+        if self.action_loss not in ACTION_LOSSES:
+            raise ValueError(f"{name}: action_loss must be one of {ACTION_LOSSES}, got {self.action_loss!r}")
+        if self.action_mixtures < 1:
+            raise ValueError(f"{name}: action_mixtures must be >= 1, got {self.action_mixtures}")
         if self.vision_backbone != "cnn" and not self.vision_backbone.startswith("resnet"):
             raise ValueError(
                 f"{name}: vision_backbone must be 'cnn' or a torchvision ResNet, got {self.vision_backbone!r}"

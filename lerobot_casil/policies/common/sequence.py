@@ -1,5 +1,6 @@
-"""Pieces for policies that read a short window of recent steps: a causal transformer, a rolling history and a
-masked regression loss. Shared by CasIL's skill policy and the flat BC baseline."""
+"""Pieces for policies that read a short window of recent steps: a causal transformer, a rolling history and the
+window's validity mask. Shared by CasIL's skill policy and the flat BC baseline (their action head and its masked
+loss: `action_head.py`)."""
 
 import torch
 from torch import Tensor, nn
@@ -42,13 +43,6 @@ def push_history(history: Tensor, history_len: Tensor, token: Tensor) -> tuple[T
     slots = torch.arange(w, device=history.device)
     valid = slots[None] >= (w - history_len)[:, None]
     return history, history_len, valid
-
-
-def masked_action_loss(pred: Tensor, target: Tensor, valid: Tensor, kind: str = "mse") -> Tensor:
-    """Mean "mse" or "l1" error over the valid steps only. pred/target (B, W, A), valid (B, W) bool."""
-    err = (pred - target).abs() if kind == "l1" else (pred - target) ** 2
-    mask = valid.unsqueeze(-1).to(err.dtype)
-    return (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp(min=1.0)
 
 
 def window_validity(batch: dict[str, Tensor], b: int, w: int, device) -> Tensor:
