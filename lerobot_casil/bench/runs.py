@@ -77,7 +77,7 @@ def fail(tag: str, returncode: int, cmd: list[str], log_path: Path) -> None:
 # LeRobot's tqdm bars: "Training:  40%|####  | 600/1500 [01:00<01:30, 9.9step/s]" (lerobot-train) and
 # "Stepping through eval batches:  20%|...| 1/5 [00:30<02:00, ...]" (lerobot-eval).
 PROGRESS_BAR = re.compile(r"(Training|Stepping through eval batches):\s*\d+%\|[^|]*\|\s*(\d+)/(\d+) \[([^<\]]*)<([^,\]]*)")
-TRAIN_LOSS = re.compile(r"\bstep:\S+ .*\bloss:([0-9.]+)")  # lerobot-train's log line every log_freq steps
+TRAIN_LOSS = re.compile(r"\bstep:\S+ .*\bloss:(-?[0-9.]+)")  # lerobot-train's log line every log_freq steps
 
 
 def run_cli(cmd: list[str], log_path: Path, tag: str, progress_every_s: float = 30.0, stats: dict | None = None) -> str:

@@ -45,6 +45,15 @@ def test_training_rates_skip_the_first_window_and_take_medians():
     assert training_rates(lines[0]) == {}
 
 
+def test_the_progress_line_reads_a_negative_loss():
+    """A likelihood loss (action_loss=gmm) goes below zero; the progress line must show it, not the last
+    positive value it saw."""
+    from lerobot_casil.bench.runs import TRAIN_LOSS
+
+    for logged in ("0.5", "-1.234"):
+        assert TRAIN_LOSS.search(f"INFO step:200 smpl:6K loss:{logged} updt_s:0.060").group(1) == logged
+
+
 def test_every_method_config_builds_its_policy_config():
     """Each benchmark method's `--config_path` exists and its policy fields build that policy type's config
     (a renamed field or a typo fails here, not an hour into a grid); bc_small is BC at CasIL's low-level size."""
