@@ -59,7 +59,9 @@ class CommonPolicyConfig(PreTrainedConfig):
         action_loss: How the action head is trained (`lerobot_casil.policies.common.action_head`): "mse" or
             "l1" regression of the (normalised) actions, or "gmm", the log-likelihood of a mixture of
             `action_mixtures` Gaussians, acting by the mean of the component most likely in that state (for
-            demos that do different things from about the same state). H-BC uses its own Gaussian likelihood.
+            demos that do different things from about the same state; on the benchmark's scripted kitchen
+            demos both "l1" and "gmm" did worse than "mse": docs/history.md). H-BC uses its own Gaussian
+            likelihood.
         action_mixtures: Components of the "gmm" action head (no effect with "mse" / "l1").
         optimizer_lr / optimizer_weight_decay / optimizer_grad_clip_norm: Adam settings.
         optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
