@@ -491,6 +491,8 @@ CASES = {
                                       "step_positions must be one of"),
     "config_heads_do_not_divide_width": (config_bad(dim_model=130), ValueError, "divisible by n_heads"),
     "config_unknown_action_loss": (config_bad(action_loss="huber"), ValueError, "action_loss must be"),
+    "config_no_mixture_component": (config_bad(action_loss="gmm", action_mixtures=0), ValueError,
+                                    "action_mixtures must be >= 1"),
     "config_unknown_vision_backbone": (config_bad(vision_backbone="vit"), ValueError, "vision_backbone must be"),
     "config_empty_skill_list": (config_bad(task_priors={TASK: []}), ValueError, "is empty"),
     "skill_order_unknown_skill": (skill_order_unknown_skill, ValueError, "skill_order entry 'C.'.*Known skills"),
