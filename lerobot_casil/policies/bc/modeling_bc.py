@@ -12,11 +12,11 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor
 
 from lerobot_casil.policies.bc.configuration_bc import BCConfig
+from lerobot_casil.policies.common.action_head import ActionHead
 from lerobot_casil.policies.common.encoders import ObservationEncoder, observation_inputs
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
-from lerobot_casil.policies.common.action_head import ActionHead
 from lerobot_casil.policies.common.sequence import CausalStepTransformer, push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 
