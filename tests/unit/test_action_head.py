@@ -1,19 +1,12 @@
 """The action head (`action_loss`): regression ("mse", "l1") or a Gaussian mixture ("gmm") read by its likeliest
-component, shared by CasIL's low level and BC."""
+component, shared by CasIL's low level and BC. Bad settings are rows of the bad-input table (test_bad_input.py)."""
 
 import pytest
 import torch
-from lerobot.configs import PreTrainedConfig
-from lerobot.configs.types import FeatureType, PolicyFeature
 
 import lerobot_casil  # noqa: F401  (registers the policy types)
 from lerobot_casil.policies.common.action_head import ActionHead
 from support.policies import assert_reloads_give_identical_actions, make_any, make_casil, train_steps
-
-FEATURES = {
-    "input_features": {"observation.state": PolicyFeature(FeatureType.STATE, (4,))},
-    "output_features": {"action": PolicyFeature(FeatureType.ACTION, (2,))},
-}
 
 
 def _fit(head: ActionHead, share_up: float = 0.7, steps: int = 400) -> torch.Tensor:
@@ -60,15 +53,6 @@ def test_the_loss_ignores_padded_steps(kind):
     assert torch.isfinite(head.loss(raw, target, valid))
     torch.testing.assert_close(head.loss(raw, target, valid), head.loss(raw, changed, valid))
     assert head.actions(raw).shape == (4, 5, 3)
-
-
-def test_an_unknown_action_loss_or_no_mixture_component_is_a_config_error():
-    for policy_type in ("casil", "bc"):
-        cls = PreTrainedConfig.get_choice_class(policy_type)
-        with pytest.raises(ValueError, match="action_loss must be one of"):
-            cls(action_loss="huber", **FEATURES)
-        with pytest.raises(ValueError, match="action_mixtures must be >= 1"):
-            cls(action_loss="gmm", action_mixtures=0, **FEATURES)
 
 
 def test_mixture_policies_train_and_reload_to_identical_actions(fetch_dataset, tmp_path):
