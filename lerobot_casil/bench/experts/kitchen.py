@@ -30,6 +30,18 @@ MICROWAVE_QPOS, SLIDE_QPOS, LIGHT_QPOS = 22, 19, 17
 KETTLE_X, KETTLE_Y, KETTLE_QW, KETTLE_QZ = 23, 24, 26, 29  # the kettle's free joint in qpos
 KETTLE_YAW_GOAL = 2.0 * np.arctan2(-0.06, 0.99)  # the env's goal quaternion (w 0.99, z -0.06)
 KETTLE_YAW_GAIN = 0.3  # m of contact offset per rad of yaw error
+# The kettle push also ends once the kettle is on the burner (the env's own test) and has stopped moving back:
+# less than KETTLE_STALL_PROGRESS m over the last KETTLE_STALL_STEPS steps (a push moves it about 15 mm a step;
+# one against the burner's rim, under 1 mm).
+KETTLE_STALL_STEPS, KETTLE_STALL_PROGRESS = 3, 0.003
+
+
+def _kettle_on_burner(qpos: np.ndarray) -> bool:
+    """FrankaKitchen's completion test for the kettle: its pose within the env's threshold of the goal pose."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    pose = qpos[OBS_ELEMENT_INDICES["kettle"]]
+    return float(np.linalg.norm(pose - OBS_ELEMENT_GOALS["kettle"])) < BONUS_THRESH
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -167,7 +179,13 @@ class KitchenExpert:
         (a wider contact that keeps it from spinning). Push straight back along +y, following the kettle's x and
         steering the contact point against its yaw: a push to the right of the centre turns it anticlockwise, so
         a kettle that has turned anticlockwise is pushed left of centre (0.3 m per rad, at most 4 cm). Without
-        the yaw term it spins off the line."""
+        the yaw term it spins off the line.
+
+        The push ends when the kettle is far enough back, or is on the burner as the env counts it and has
+        stopped moving back (it comes to rest against the burner short of the first in most episodes). Without
+        the second test the arm went on pushing a kettle that no longer moved until the segment's step budget ran
+        out: dozens of still frames ended by a count that no observation shows, which a policy imitating the
+        demos learns as "stay still here"."""
         q, r0 = self._data.qpos, self._rot0
         kz = 1.70
         kx = float(q[KETTLE_X])
@@ -177,11 +195,19 @@ class KitchenExpert:
             x = q[KETTLE_X] - np.clip(KETTLE_YAW_GAIN * (yaw - KETTLE_YAW_GOAL), -0.04, 0.04)
             return np.array([x, q[KETTLE_Y] - 0.13, kz]), r0
 
+        pushed_to: list[float] = []  # the kettle's y at every step of the push so far
+
+        def kettle_back_or_stopped() -> bool:
+            pushed_to.append(float(q[KETTLE_Y]))
+            stopped = (len(pushed_to) > KETTLE_STALL_STEPS
+                       and pushed_to[-1] - pushed_to[-1 - KETTLE_STALL_STEPS] < KETTLE_STALL_PROGRESS)
+            return q[KETTLE_Y] > 0.64 or (stopped and _kettle_on_burner(q))
+
         return [
             Segment(None, OPEN, self._home_reached(0.15), 20),
             self._reach([kx, 0.12, kz + 0.1], OPEN, 0.03, 30),
             self._reach([kx, 0.17, kz], OPEN, 0.02, 20),
-            Segment(kettle_push, OPEN, lambda: q[KETTLE_Y] > 0.64, 60, 0.03),
+            Segment(kettle_push, OPEN, kettle_back_or_stopped, 60, 0.03),
             self._retreat([0.0, -0.1, 0.05], OPEN, 5),
         ]
 
