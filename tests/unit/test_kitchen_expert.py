@@ -7,7 +7,7 @@ from lerobot_casil.bench.envs.kitchen import KitchenEnv
 from lerobot_casil.bench.experts.kitchen import KETTLE_Y, KitchenExpert
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [1, 2])  # both ran the old push out to its budget
 def test_kettle_push_ends_when_the_kettle_rests_on_the_burner_not_at_its_step_budget(seed):
     """In most episodes the kettle stops against the burner short of the push's far target; the push must end
     then (the env already counts the kettle done), not push a kettle that no longer moves until its budget runs
