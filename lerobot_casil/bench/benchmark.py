@@ -44,8 +44,8 @@ tables, for the per-method sweep of a tuning env. Without `--lr` every method tr
 
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
-casil_window_clock, casil_skill_pos, casil_across_skills, casil_no_history, casil_state_noise, casil_l1 and
-casil_gmm (one CasIL setting each, see METHODS),
+casil_window_clock, casil_skill_pos, casil_across_skills, casil_no_history, casil_state_actions, casil_state_noise,
+casil_l1 and casil_gmm (one CasIL setting each, see METHODS),
 bc, bc_small, bc_no_history, bc_state_noise, bc_l1, bc_gmm, hbc, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
@@ -120,6 +120,10 @@ METHODS = {
                                                         "--policy.history_length=1"]),
     "casil_no_history": ("CasIL, current observation only", ["--config_path=configs/policy/casil.json",
                                                              "--policy.history_length=1"]),
+    # The history kept for the generator and for telling when a skill is over, the actions from the skill and the
+    # current observation alone (`action_input="state"`): the history without a path from it to the actions.
+    "casil_state_actions": ("CasIL, actions from the current observation", ["--config_path=configs/policy/casil.json",
+                                                                           "--policy.action_input=state"]),
     # Training-time noise on the state inputs (`state_noise_std`, in normalised units), the same setting for CasIL
     # and BC: does seeing states a little off the demos' close the few-demo gap?
     "casil_state_noise": ("CasIL, state noise 0.1 in training", ["--config_path=configs/policy/casil.json",

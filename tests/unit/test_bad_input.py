@@ -487,6 +487,7 @@ CASES = {
                                               "termination_overshoot must be >= 0"),
     "config_unknown_termination_input": (config_bad(termination_input="clock"), ValueError,
                                          "termination_input must be one of"),
+    "config_unknown_action_input": (config_bad(action_input="window"), ValueError, "action_input must be one of"),
     "config_unknown_step_positions": (config_bad(step_positions="episode"), ValueError,
                                       "step_positions must be one of"),
     "config_heads_do_not_divide_width": (config_bad(dim_model=130), ValueError, "divisible by n_heads"),

@@ -117,12 +117,14 @@ def test_bad_termination_settings_are_refused(field, value):
         CasILConfig(**{field: value})
 
 
-def _skill_policy(termination_input: str, step_positions: str = "skill", termination_clock: bool = False):
+def _skill_policy(termination_input: str, step_positions: str = "skill", termination_clock: bool = False,
+                  action_input: str = "history"):
     from lerobot_casil.policies.casil.skill_policy import SkillPolicy
 
     cfg = CasILConfig(text_encoder="hashing", termination_input=termination_input, dropout=0.0,
                       task_priors={"t": ["a", "b"]}, step_positions=step_positions,
-                      termination_clock=termination_clock, skill_local_history=True)  # a window of one skill
+                      termination_clock=termination_clock, skill_local_history=True,  # a window of one skill
+                      action_input=action_input)
     cfg.text_feature_dim = 16
     torch.manual_seed(0)
     return SkillPolicy(cfg, action_dim=3).eval(), cfg
@@ -251,3 +253,28 @@ def test_a_checkpoint_from_before_window_positions_loads_with_in_skill_positions
     assert loaded.config.termination_clock is False
     expected, _ = rollout(policy, meta.stats, steps=6)
     assert np.array_equal(rollout(loaded, meta.stats, steps=6)[0], expected)
+
+
+@pytest.mark.parametrize("action_input", ["history", "state"])
+def test_state_read_actions_ignore_the_skills_past_while_the_steps_left_head_reads_it(action_input):
+    """With action_input="state" the action at a step depends on the skill and that step's observation only:
+    other earlier steps leave it unchanged (the default history-read head moves with them; the test fails if the
+    "state" action head reads the transformer). The steps-left head reads the history either way."""
+    policy, cfg = _skill_policy("history", action_input=action_input)
+    d, w = cfg.dim_model, cfg.history_length
+    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
+    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
+    steps = torch.arange(w)[None]
+    other_past = tokens.clone()
+    other_past[:, :-1] = torch.randn(1, w - 1, d)
+    other_now = tokens.clone()
+    other_now[:, -1] = torch.randn(1, d)
+    with torch.no_grad():
+        actions, left = policy.act(first, tokens, valid, steps)
+        past_actions, left_past = policy.act(first, other_past, valid, steps)
+        now_actions, _ = policy.act(first, other_now, valid, steps)
+        skill_actions, _ = policy.act(policy.condition(torch.randn(1, d), torch.randn(1, 16)), tokens, valid, steps)
+    assert not torch.allclose(left[:, -1], left_past[:, -1])  # the steps-left head reads the skill's past
+    assert not torch.allclose(actions[:, -1], now_actions[:, -1])  # every action head reads the current step
+    assert not torch.allclose(actions[:, -1], skill_actions[:, -1])  # and the skill
+    assert torch.allclose(actions[:, -1], past_actions[:, -1]) == (action_input == "state")

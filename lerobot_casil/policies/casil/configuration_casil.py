@@ -10,6 +10,7 @@ from lerobot_casil.text import MINILM_ID
 
 
 TERMINATION_INPUTS = ("history", "state")
+ACTION_INPUTS = ("history", "state")
 STEP_POSITIONS = ("skill", "window")
 
 
@@ -75,6 +76,12 @@ class CasILConfig(CommonPolicyConfig):
             and the current observation, through a small MLP, so the estimate must come from how far the state
             is from the skill's end state and rises again if something undoes the skill's progress. The
             action head reads the history either way.
+        action_input: What the low level's action head reads. "history" (default): the causal transformer's
+            output at each step, which sees the window's recent steps. "state": only the skill (option and goal)
+            and that step's own observation, through a small MLP, as H-BC's per-option policy reads them: the
+            action is a function of the skill and the current observation, and cannot lean on the recent states
+            (a copycat that continues what the window shows). The steps-left head, which needs the skill's
+            history to tell when it is over, still reads the transformer (with `termination_input="history"`).
         step_positions: The position each step of the low level's history gets. "window" (default): its slot
             in the `history_length`-step window (as flat BC does), so the actions depend on the skill and the
             recent observations, not on the time since the skill started: a skill slowed or undone by a
@@ -164,6 +171,7 @@ class CasILConfig(CommonPolicyConfig):
     termination_weight: float = 0.1
     termination_overshoot: int = 8
     termination_input: str = "history"
+    action_input: str = "history"
     step_positions: str = "window"
     termination_clock: bool = False
     chain_dropout: float = 0.2
@@ -194,6 +202,8 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
         if self.termination_input not in TERMINATION_INPUTS:
             raise ValueError(f"termination_input must be one of {TERMINATION_INPUTS}, got {self.termination_input!r}")
+        if self.action_input not in ACTION_INPUTS:
+            raise ValueError(f"action_input must be one of {ACTION_INPUTS}, got {self.action_input!r}")
         if self.step_positions not in STEP_POSITIONS:
             raise ValueError(f"step_positions must be one of {STEP_POSITIONS}, got {self.step_positions!r}")
         if self.termination_threshold < 0:

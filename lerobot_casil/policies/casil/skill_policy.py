@@ -7,6 +7,9 @@
                                                       │             │
                    action, steps left (log(1 + remaining)) at every step of the current skill
 
+With `action_input="state"` the action head skips the transformer in the same way: it reads [option + goal] and
+each step's own observation token through a small MLP, so the actions are a function of the skill and the current
+observation only (the steps-left head still reads the history, unless `termination_input="state"`).
 With `termination_input="state"` the steps-left head skips the transformer: it reads [option + goal] and the
 current step's observation token alone, so it cannot count the skill's steps and has to judge from the state.
 The steps carry their slot in the window (0 .. W-1, the current step last; `step_positions="window"`, the
@@ -44,6 +47,11 @@ class SkillPolicy(nn.Module):
         self.window_positions = config.step_positions == "window"
         self.register_buffer("slot_steps", torch.arange(config.history_length), persistent=False)
         self.remaining_from_state = config.termination_input == "state"
+        # Actions from the skill and the current step alone: no path from the earlier steps to the action.
+        self.action_mlp = None
+        if config.action_input == "state":
+            self.action_mlp = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Dropout(config.dropout), nn.Linear(d, d),
+                                            nn.GELU())
         # The clock goes to the steps-left head alone when the transformer's positions do not carry it.
         self.clock = None
         if config.termination_clock and (self.window_positions or self.remaining_from_state):
@@ -80,7 +88,8 @@ class SkillPolicy(nn.Module):
         head_input = first[:, None] + obs_tokens if self.remaining_from_state else h
         if self.clock is not None:  # how long the skill has run is evidence that it is over, not of how to act
             head_input = head_input + self.clock(obs_steps)
-        return self.action_head(h), self.remaining_head(head_input).squeeze(-1)
+        action_input = h if self.action_mlp is None else self.action_mlp(first[:, None] + obs_tokens)
+        return self.action_head(action_input), self.remaining_head(head_input).squeeze(-1)
 
     def forward(
         self, option: Tensor, goal_text: Tensor, obs_tokens: Tensor, obs_valid: Tensor, obs_steps: Tensor,
