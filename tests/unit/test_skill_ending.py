@@ -130,6 +130,16 @@ def _skill_policy(termination_input: str, step_positions: str = "skill", termina
     return SkillPolicy(cfg, action_dim=3).eval(), cfg
 
 
+def _one_skill_window(policy, d: int, w: int):
+    """Random inputs of a full one-skill window: the skill's first token, the steps' tokens, their validity and
+    in-skill steps, and the same window with every step but the current one replaced."""
+    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
+    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
+    other_past = tokens.clone()
+    other_past[:, :-1] = torch.randn(1, w - 1, d)
+    return first, tokens, valid, torch.arange(w)[None], other_past
+
+
 @pytest.mark.parametrize("termination_input", ["history", "state"])
 def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(termination_input):
     """With termination_input="state" the steps-left estimate at the current step depends on the skill and the
@@ -137,11 +147,7 @@ def test_the_state_read_steps_left_head_ignores_the_skills_past_and_its_clock(te
     history-read head, the default, depends on both: the test fails if the "state" head reads the transformer)."""
     policy, cfg = _skill_policy(termination_input)
     d, w = cfg.dim_model, cfg.history_length
-    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
-    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
-    steps = torch.arange(w)[None]
-    other_past = tokens.clone()
-    other_past[:, :-1] = torch.randn(1, w - 1, d)
+    first, tokens, valid, steps, other_past = _one_skill_window(policy, d, w)
     with torch.no_grad():
         actions, left = policy.act(first, tokens, valid, steps)
         past_actions, left_past = policy.act(first, other_past, valid, steps)
@@ -262,11 +268,7 @@ def test_state_read_actions_ignore_the_skills_past_while_the_steps_left_head_rea
     "state" action head reads the transformer). The steps-left head reads the history either way."""
     policy, cfg = _skill_policy("history", action_input=action_input)
     d, w = cfg.dim_model, cfg.history_length
-    first = policy.condition(torch.randn(1, d), torch.randn(1, 16))
-    tokens, valid = torch.randn(1, w, d), torch.ones(1, w, dtype=torch.bool)
-    steps = torch.arange(w)[None]
-    other_past = tokens.clone()
-    other_past[:, :-1] = torch.randn(1, w - 1, d)
+    first, tokens, valid, steps, other_past = _one_skill_window(policy, d, w)
     other_now = tokens.clone()
     other_now[:, -1] = torch.randn(1, d)
     with torch.no_grad():
