@@ -75,7 +75,7 @@ class CasILConfig(CommonPolicyConfig):
             positions, so it can predict the end by counting steps. "state": only the skill (option and goal)
             and the current observation, through a small MLP, so the estimate must come from how far the state
             is from the skill's end state and rises again if something undoes the skill's progress. The
-            action head reads the history either way.
+            action head reads what `action_input` says.
         action_input: What the low level's action head reads. "history" (default): the causal transformer's
             output at each step, which sees the window's recent steps. "state": only the skill (option and goal)
             and that step's own observation, through a small MLP, as H-BC's per-option policy reads them: the
