@@ -45,8 +45,8 @@ tables, for the per-method sweep of a tuning env. Without `--lr` every method tr
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
 casil_window_clock, casil_skill_pos, casil_across_skills, casil_no_history, casil_state_actions, casil_state_noise,
-casil_l1 and casil_gmm (one CasIL setting each, see METHODS),
-bc, bc_small, bc_no_history, bc_state_noise, bc_l1, bc_gmm, hbc, act and diffusion (LeRobot's,
+casil_l1, casil_gmm and casil_ema (one CasIL setting each, see METHODS),
+bc, bc_small, bc_no_history, bc_state_noise, bc_l1, bc_gmm, bc_ema, hbc, hbc_ema, act and diffusion (LeRobot's,
 with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
 use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
 from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
@@ -138,6 +138,11 @@ METHODS = {
     "casil_gmm": ("CasIL, Gaussian-mixture action head",
                   ["--config_path=configs/policy/casil.json", "--policy.action_loss=gmm"]),
     "bc_gmm": ("BC, Gaussian-mixture action head", ["--config_path=configs/policy/bc.json", "--policy.action_loss=gmm"]),
+    # Weight averaging (`ema_decay`): each method acts with the moving average of its weights over about the last
+    # 1000 steps instead of its last iterate, the same setting for CasIL, BC and H-BC.
+    "casil_ema": ("CasIL, weight average 0.999", ["--config_path=configs/policy/casil.json", "--policy.ema_decay=0.999"]),
+    "bc_ema": ("BC, weight average 0.999", ["--config_path=configs/policy/bc.json", "--policy.ema_decay=0.999"]),
+    "hbc_ema": ("H-BC, weight average 0.999", ["--config_path=configs/policy/hbc.json", "--policy.ema_decay=0.999"]),
     # H-BC's cell, then `casil-option-gail` from its checkpoint for --option-gail-env-steps in the evaluation env
     "option_gail": ("Option-GAIL", ["--config_path=configs/policy/hbc.json"]),
     "act": ("ACT (CPU-sized)", ["--config_path=configs/policy/act.json"]),

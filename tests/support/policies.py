@@ -98,7 +98,7 @@ for name, case in {cases!r}:
 
 
 def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int = 0, lr: float = 1e-3):
-    """Train `policy` in-process for `steps` steps; returns the per-step outputs (loss plus the policy's logs)."""
+    """Train `policy` in-process for `steps` steps (as lerobot-train steps it); returns the per-step outputs (loss plus the policy's logs)."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
@@ -129,6 +129,7 @@ def train_steps(policy, meta, root, steps: int, batch_size: int = 32, seed: int 
         opt.zero_grad()
         loss.backward()
         opt.step()
+        policy.update()  # as LeRobot's trainer does after each step (the weight average, where it is on)
         history.append({"loss": loss.item(), **out})
     policy.eval()
     return history

@@ -17,11 +17,12 @@ from lerobot_casil.policies.common.encoders import ObservationEncoder, observati
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
+from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
 from lerobot_casil.policies.common.sequence import CausalStepTransformer, push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 
 
-class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
+class BCPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = BCConfig
     name = "bc"
     legacy_field_values = LEGACY_FIELD_VALUES
@@ -44,6 +45,7 @@ class BCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         self.register_buffer("slot_steps", torch.arange(w), persistent=False)
         self._frames = training_frame_memory(config, dataset_meta)
         self._register_load_state_dict_pre_hook(rename_legacy_task_table)
+        self._init_weight_average()  # last: it copies every parameter
         self.reset()
 
     def get_optim_params(self) -> dict:

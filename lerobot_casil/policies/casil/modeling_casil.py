@@ -47,6 +47,7 @@ from lerobot_casil.policies.common.history import FrameMemory, training_frame_me
 from lerobot_casil.policies.common.loading import CheckpointError, CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
+from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
 from lerobot_casil.priors import (
     DATASET_PRIORS_DIRNAME,
     PriorFileError,
@@ -72,7 +73,7 @@ class CognitionPass(NamedTuple):
     log_duration: Tensor  # (B,) predicted log(1 + H)
 
 
-class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
+class CasILPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):
     """The LeRobot policy: builds the two levels, computes the training loss, runs them closed-loop."""
 
     config_class = CasILConfig
@@ -117,6 +118,7 @@ class CasILPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
         if dataset_meta is not None:
             self.attach_dataset(dataset_meta)
         self._task_ids = TaskResolver(self.tasks, "CasIL", NEW_TASK_HINT)
+        self._init_weight_average()  # last: it copies every parameter
         self.reset()
 
     @classmethod

@@ -67,6 +67,12 @@ class CommonPolicyConfig(PreTrainedConfig):
         optimizer_fused: Use PyTorch's fused Adam kernel (the same update, far fewer small ops per step). False
             gives LeRobot's plain `adam` (for a device without the fused kernel).
         scheduler_warmup_steps / scheduler_decay_steps / scheduler_decay_lr: Linear warm-up then cosine decay.
+        ema_decay: Weight averaging (`lerobot_casil.policies.common.weight_average`): after every optimizer
+            step an exponential moving average of the weights moves towards them by 1 - `ema_decay` (about the
+            last 1 / (1 - `ema_decay`) steps count), and the policy acts with the average in eval mode, so its
+            rollouts do not hang on the noise of the last minibatches. Checkpoints hold both weight sets (twice
+            the file size); `lerobot-eval --policy.ema_decay=0` acts with the trained weights of such a
+            checkpoint. 0 (default): off.
     """
 
     n_obs_steps: int = 1
@@ -102,6 +108,7 @@ class CommonPolicyConfig(PreTrainedConfig):
     scheduler_warmup_steps: int = 10
     scheduler_decay_steps: int = 30_000
     scheduler_decay_lr: float = 5e-5
+    ema_decay: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
@@ -122,6 +129,8 @@ class CommonPolicyConfig(PreTrainedConfig):
             raise ValueError(f"{name}: action_loss must be one of {ACTION_LOSSES}, got {self.action_loss!r}")
         if self.action_mixtures < 1:
             raise ValueError(f"{name}: action_mixtures must be >= 1, got {self.action_mixtures}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"{name}: ema_decay must be in [0, 1) (0: no weight averaging), got {self.ema_decay}")
         if self.vision_backbone != "cnn" and not self.vision_backbone.startswith("resnet"):
             raise ValueError(
                 f"{name}: vision_backbone must be 'cnn' or a torchvision ResNet, got {self.vision_backbone!r}"

@@ -31,6 +31,7 @@ from lerobot_casil.policies.common.encoders import ObservationEncoder, observati
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
+from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
 from lerobot_casil.policies.common.sequence import window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
@@ -65,7 +66,7 @@ class OptionConditionedMLP(nn.Module):
         return self.rest(self.token_in(tokens).unsqueeze(-2) + self.option_in.weight)
 
 
-class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
+class HBCPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = HBCConfig
     name = "hbc"
     legacy_field_values = LEGACY_FIELD_VALUES
@@ -95,6 +96,7 @@ class HBCPolicy(CheckpointLoadingMixin, PreTrainedPolicy):
             self.register_buffer("_episode_from_index", starts, persistent=False)
         self._frames = training_frame_memory(config, dataset_meta)
         self._register_load_state_dict_pre_hook(rename_legacy_task_table)
+        self._init_weight_average()  # last: it copies every parameter
         self.reset()
 
     def _read_dataset(self, dataset_meta) -> None:
