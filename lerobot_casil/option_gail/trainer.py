@@ -231,6 +231,7 @@ class _Run:
             raise OptionGAILError(f"{cfg.output_dir} already holds an Option-GAIL run; pass --resume to continue it "
                                   "or another --output_dir.")
         self.policy, self.pre, self.post = load_hbc(start)
+        self.policy.adopt_acting_weights()  # PPO updates (and saves) the weights the H-BC checkpoint acts with
         self.policy.eval()  # no dropout: the PPO ratios compare the same deterministic network
         self.obs_keys = vector_obs_keys(self.policy)
         obs_dim = sum(int(np.prod(self.policy.config.input_features[k].shape)) for k in self.obs_keys)

@@ -134,3 +134,23 @@ def test_an_averaged_casil_reloads_with_identical_actions_and_learns_new_tasks(f
     policy.train()
     assert torch.equal(policy.option_id_emb.weight[: len(trained_rows)], trained_rows)
     assert not policy.option_id_emb.weight[len(trained_rows):].any()
+
+
+def test_training_on_from_a_checkpoint_adopts_the_weights_it_acts_with(fetch_dataset, tmp_path):
+    """Option-GAIL's online updates start from an H-BC checkpoint: they must train, and save, the averaged
+    weights that checkpoint acts with, not the trained ones hidden behind them."""
+    policy, meta = make_any("hbc", fetch_dataset, ema_decay=0.9, text_encoder="hashing")
+    train_steps(policy, meta, fetch_dataset, steps=12)
+    policy.eval()
+    acting = _params(policy)
+    policy.train()
+    assert not _equal(_params(policy), acting)
+
+    policy.adopt_acting_weights()
+    assert policy.weight_average is None and policy.config.ema_decay == 0.0
+    policy.train()
+    assert _equal(_params(policy), acting)
+    policy.save_pretrained(tmp_path / "ckpt")
+    saved = load_file(tmp_path / "ckpt" / "model.safetensors")
+    assert not any(k.startswith("weight_average.") for k in saved)
+    assert all(torch.equal(saved[k], acting[k]) for k in acting)

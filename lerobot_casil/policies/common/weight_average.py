@@ -92,6 +92,16 @@ class WeightAveragingMixin:
         self.weight_average = WeightAverage(self, decay) if decay > 0 else None
         self._acting_with_average = False
 
+    def adopt_acting_weights(self) -> None:
+        """Make the weights the policy acts with (the average, where there is one) its trained weights, and stop
+        averaging (`ema_decay` 0): for training that goes on from a checkpoint outside LeRobot's trainer, e.g.
+        Option-GAIL's online updates, which must start from, and save, the weights the checkpoint acts with."""
+        if self.weight_average is not None:
+            self.train(False)  # the average in, where it has been updated
+            self.weight_average = None
+            self._acting_with_average = False
+            self.config.ema_decay = 0.0
+
     def update(self) -> None:
         """Called by LeRobot's trainer after each optimizer step."""
         if self.weight_average is not None:
