@@ -495,7 +495,7 @@ CASES = {
     "config_no_mixture_component": (config_bad(action_loss="gmm", action_mixtures=0), ValueError,
                                     "action_mixtures must be >= 1"),
     "config_unknown_vision_backbone": (config_bad(vision_backbone="vit"), ValueError, "vision_backbone must be"),
-    "config_ema_decay_of_one": (config_bad(ema_decay=1.0), ValueError, "ema_decay must be in [0, 1)"),
+    "config_ema_decay_of_one": (config_bad(ema_decay=1.0), ValueError, r"ema_decay must be in \[0, 1\)"),
     "config_empty_skill_list": (config_bad(task_priors={TASK: []}), ValueError, "is empty"),
     "skill_order_unknown_skill": (skill_order_unknown_skill, ValueError, "skill_order entry 'C.'.*Known skills"),
     "set_skill_unknown_text": (set_skill_unknown_text, ValueError, "Unknown skill 'Dance.'.*Known skills"),
