@@ -17,9 +17,9 @@ from lerobot_casil.policies.common.encoders import ObservationEncoder, observati
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
-from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
 from lerobot_casil.policies.common.sequence import CausalStepTransformer, push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
+from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
 
 
 class BCPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):

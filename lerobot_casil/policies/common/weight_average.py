@@ -95,7 +95,8 @@ class WeightAveragingMixin:
     def adopt_acting_weights(self) -> None:
         """Make the weights the policy acts with (the average, where there is one) its trained weights, and stop
         averaging (`ema_decay` 0): for training that goes on from a checkpoint outside LeRobot's trainer, e.g.
-        Option-GAIL's online updates, which must start from, and save, the weights the checkpoint acts with."""
+        Option-GAIL's online updates, which must start from, and save, the weights the checkpoint acts with.
+        Leaves the policy in eval mode; with no average left, the mode no longer swaps weights."""
         if self.weight_average is not None:
             self.train(False)  # the average in, where it has been updated
             self.weight_average = None
