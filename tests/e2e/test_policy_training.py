@@ -178,7 +178,10 @@ def test_run_time_option_embeddings_are_cached_until_the_weights_change(trained)
     original = {k: v.clone() for k, v in policy.state_dict().items()}
     emb = policy._run_time_option_embeddings()
     assert policy._run_time_option_embeddings() is emb  # cached
-    changed = dict(original, **{"option_id_emb.weight": original["option_id_emb.weight"] + 1.0})
+    # Both the trained weights and their average (where the policy keeps one) change, so the weights it acts
+    # with change in either mode.
+    changed = {k: v + 1.0 if k in ("option_id_emb.weight", "weight_average.option_id_emb__weight") else v
+               for k, v in original.items()}
     try:
         policy.load_state_dict(changed)
         new_emb = policy._run_time_option_embeddings()

@@ -1,6 +1,8 @@
 """Weight averaging (`ema_decay`): the average follows the documented rule, eval mode acts with it and train mode
 with the trained weights, checkpoints keep both in one layout whatever the mode, and a reload acts the same."""
 
+import json
+
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -83,6 +85,12 @@ def test_eval_mode_acts_with_the_average_and_train_mode_with_the_trained_weights
     assert all(torch.equal(saved["weight_average." + k.replace(".", "__")], average[k]) for k in trained)
     assert _equal(_params(policy), average)  # and the policy still acts with the average
 
+    # state_dict() has that layout in either mode, so a round trip through it changes nothing.
+    state = {k: v.clone() for k, v in policy.state_dict().items()}
+    assert all(torch.equal(state[k], saved[k]) for k in saved)
+    policy.load_state_dict(state)
+    assert _equal(_params(policy), average)
+
     policy.train()
     assert _equal(_params(policy), trained)
 
@@ -107,12 +115,29 @@ def _with(config, **fields):
 
 def test_a_checkpoint_trained_without_averaging_acts_with_its_trained_weights(fetch_dataset, tmp_path):
     """No update has been made: there is no average to act with (not the weights the policy was built with)."""
-    policy, meta = make_any("bc", fetch_dataset, text_encoder="hashing")
+    policy, meta = make_any("bc", fetch_dataset, text_encoder="hashing", ema_decay=0.0)
     train_steps(policy, meta, fetch_dataset, steps=3)
     policy.save_pretrained(tmp_path / "ckpt")
     loaded = type(policy).from_pretrained(tmp_path / "ckpt", config=_with(policy.config, ema_decay=0.99))
     assert loaded.weight_average is not None and not loaded.training
     policy.train()
+    assert _equal(_params(loaded), _params(policy))
+
+
+@pytest.mark.parametrize("policy_type", ["casil", "bc", "hbc"])
+def test_a_checkpoint_from_before_ema_decay_loads_without_an_average(policy_type, fetch_dataset, tmp_path):
+    """Its config.json lacks the field: it was trained without an average, so it loads with averaging off
+    (rather than the default, which would warn of the average's keys as missing and average on --resume)."""
+    policy, meta = make_any(policy_type, fetch_dataset, text_encoder="hashing", ema_decay=0.0)
+    train_steps(policy, meta, fetch_dataset, steps=2)
+    policy.save_pretrained(tmp_path / "ckpt")
+    config_file = tmp_path / "ckpt" / "config.json"
+    saved = json.loads(config_file.read_text())
+    del saved["ema_decay"]
+    config_file.write_text(json.dumps(saved))
+    loaded = type(policy).from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.ema_decay == 0.0 and loaded.weight_average is None
+    policy.eval()
     assert _equal(_params(loaded), _params(policy))
 
 

@@ -19,13 +19,13 @@ from lerobot_casil.policies.common.history import training_frame_memory, with_hi
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import CausalStepTransformer, push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
-from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
+from lerobot_casil.policies.common.weight_average import WITHOUT_AVERAGE, WeightAveragingMixin
 
 
 class BCPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = BCConfig
     name = "bc"
-    legacy_field_values = LEGACY_FIELD_VALUES
+    legacy_field_values = {**LEGACY_FIELD_VALUES, **WITHOUT_AVERAGE}
 
     def __init__(self, config: BCConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)

@@ -47,7 +47,7 @@ from lerobot_casil.policies.common.history import FrameMemory, training_frame_me
 from lerobot_casil.policies.common.loading import CheckpointError, CheckpointLoadingMixin
 from lerobot_casil.policies.common.sequence import push_history, window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, TaskResolver, dataset_tasks
-from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
+from lerobot_casil.policies.common.weight_average import WITHOUT_AVERAGE, WeightAveragingMixin
 from lerobot_casil.priors import (
     DATASET_PRIORS_DIRNAME,
     PriorFileError,
@@ -79,9 +79,9 @@ class CasILPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy
     config_class = CasILConfig
     name = "casil"
     # Checkpoints from before these fields existed were trained with in-skill step positions and the skill-local
-    # window (reset at each skill switch).
+    # window (reset at each skill switch), and without a weight average.
     legacy_field_values = {"step_positions": "skill", "termination_clock": False, "skill_local_history": True,
-                           "mark_earlier_skills": False}
+                           "mark_earlier_skills": False, **WITHOUT_AVERAGE}
 
     def __init__(self, config: CasILConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         if not isinstance(config, CasILConfig):  # e.g. CasILPolicy.from_pretrained(<a bc or act checkpoint>)

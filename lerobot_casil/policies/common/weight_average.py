@@ -20,10 +20,14 @@ a checkpoint loaded with `--policy.ema_decay=0` acts with its trained weights.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+
+
+# Checkpoints written before `ema_decay` existed were trained without an average: they load with it off (their
+# config.json lacks the field), so they neither average on `--resume` nor report the average's keys as missing.
+WITHOUT_AVERAGE = {"ema_decay": 0.0}
 
 
 def _buffer_name(parameter_name: str) -> str:
@@ -124,6 +128,16 @@ class WeightAveragingMixin:
             self._acting_with_average = act_with_average
         return self
 
+    def state_dict(self, *, destination=None, prefix: str = "", keep_vars: bool = False):
+        # The saved layout whatever the mode: in eval mode the parameters hold the average and the buffers the
+        # trained weights, so each pair's entries trade places (no copy: the tensors are the live ones).
+        state = super().state_dict(destination=destination, prefix=prefix, keep_vars=keep_vars)
+        if self._acting_with_average:
+            for name, _ in self.named_parameters():
+                key, average_key = prefix + name, f"{prefix}weight_average.{_buffer_name(name)}"
+                state[key], state[average_key] = state[average_key], state[key]
+        return state
+
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         # The state dict's layout is the saved one (trained weights under the parameters' names): load it into
         # that layout, then let the mode pick the weights again.
@@ -133,13 +147,3 @@ class WeightAveragingMixin:
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self.train(self.training)
         return result
-
-    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
-        swapped = self.weight_average is not None and self._acting_with_average and state_dict is None
-        if swapped:  # the trained weights under the parameters' names, always
-            self.weight_average.swap(self)
-        try:
-            super()._save_pretrained(save_directory, state_dict=state_dict)
-        finally:
-            if swapped:
-                self.weight_average.swap(self)

@@ -31,7 +31,7 @@ from lerobot_casil.policies.common.encoders import ObservationEncoder, observati
 from lerobot_casil.policies.common.goal import LEGACY_FIELD_VALUES, GoalConditioning, rename_legacy_task_table
 from lerobot_casil.policies.common.history import training_frame_memory, with_history
 from lerobot_casil.policies.common.loading import CheckpointLoadingMixin
-from lerobot_casil.policies.common.weight_average import WeightAveragingMixin
+from lerobot_casil.policies.common.weight_average import WITHOUT_AVERAGE, WeightAveragingMixin
 from lerobot_casil.policies.common.sequence import window_validity
 from lerobot_casil.policies.common.tasks import SINGLE_TASK, dataset_tasks
 from lerobot_casil.policies.hbc.configuration_hbc import HBCConfig
@@ -69,7 +69,7 @@ class OptionConditionedMLP(nn.Module):
 class HBCPolicy(WeightAveragingMixin, CheckpointLoadingMixin, PreTrainedPolicy):
     config_class = HBCConfig
     name = "hbc"
-    legacy_field_values = LEGACY_FIELD_VALUES
+    legacy_field_values = {**LEGACY_FIELD_VALUES, **WITHOUT_AVERAGE}
 
     def __init__(self, config: HBCConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
