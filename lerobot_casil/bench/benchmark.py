@@ -139,7 +139,9 @@ METHODS = {
                   ["--config_path=configs/policy/casil.json", "--policy.action_loss=gmm"]),
     "bc_gmm": ("BC, Gaussian-mixture action head", ["--config_path=configs/policy/bc.json", "--policy.action_loss=gmm"]),
     # Weight averaging (`ema_decay`): each method acts with the moving average of its weights over about the last
-    # 1000 steps instead of its last iterate, the same setting for CasIL, BC and H-BC.
+    # 1000 steps instead of its last iterate, the same setting for CasIL, BC and H-BC. It has been the policies'
+    # default since session 45, so `casil`, `bc` and `hbc` cells made since then average too; the earlier ones
+    # act with their trained weights (benchmarks/weight_average_report.py scores a run both ways).
     "casil_ema": ("CasIL, weight average 0.999", ["--config_path=configs/policy/casil.json", "--policy.ema_decay=0.999"]),
     "bc_ema": ("BC, weight average 0.999", ["--config_path=configs/policy/bc.json", "--policy.ema_decay=0.999"]),
     "hbc_ema": ("H-BC, weight average 0.999", ["--config_path=configs/policy/hbc.json", "--policy.ema_decay=0.999"]),

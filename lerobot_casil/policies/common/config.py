@@ -72,7 +72,9 @@ class CommonPolicyConfig(PreTrainedConfig):
             last 1 / (1 - `ema_decay`) steps count), and the policy acts with the average in eval mode, so its
             rollouts do not hang on the noise of the last minibatches. Checkpoints hold both weight sets (twice
             the file size); `lerobot-eval --policy.ema_decay=0` acts with the trained weights of such a
-            checkpoint. 0 (default): off.
+            checkpoint, and a checkpoint saved without an average acts with its trained weights whatever this
+            is. The average starts as a copy of the weights and warms up (decay min(`ema_decay`, t / (10 + t))
+            at update t), so a short training averages over its own few steps. 0: off.
     """
 
     n_obs_steps: int = 1
@@ -108,7 +110,7 @@ class CommonPolicyConfig(PreTrainedConfig):
     scheduler_warmup_steps: int = 10
     scheduler_decay_steps: int = 30_000
     scheduler_decay_lr: float = 5e-5
-    ema_decay: float = 0.0
+    ema_decay: float = 0.999
 
     def __post_init__(self):
         super().__post_init__()
