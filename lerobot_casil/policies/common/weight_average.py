@@ -20,7 +20,6 @@ a checkpoint loaded with `--policy.ema_decay=0` acts with its trained weights.
 
 from __future__ import annotations
 
-
 import torch
 from torch import Tensor, nn
 
