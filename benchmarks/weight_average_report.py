@@ -20,6 +20,7 @@ by tensor). Otherwise the checkpoint is scored with `lerobot-eval --policy.ema_d
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -195,7 +196,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     # The benchmark's naming reads these; a weight-average report covers state-observation runs at the default lr.
     args.observations, args.image_size, args.lr, args.option_gail_env_steps = "state", 64, None, 0
-    command = "benchmarks/weight_average_report.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:])
+    command = "benchmarks/weight_average_report.py " + " ".join(sys.argv[1:] if argv is None else argv)
     rows = paired_rows(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "weight_average.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2))
