@@ -143,7 +143,8 @@ def markdown(rows: list[dict], command: str) -> list[str]:
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """One panel per (env, demos): each averaged method's mean over seeds, trained (dashed) and averaged (solid)."""
+    """One panel per (env, demos): each averaged method's mean over seeds, trained (dashed, hollow markers) and
+    averaged (solid, filled markers)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,16 +159,17 @@ def plot(rows: list[dict], path: Path) -> None:
         for i, group in enumerate(sides["trained"]):
             if group[1:] != (env, demos):
                 continue
-            for side, style in (("trained", "--"), ("averaged", "-")):
+            for side, style, face in (("trained", "--", "white"), ("averaged", "-", f"C{i}")):
                 x = list(sides[side][group])
                 mean, std = (scale * np.array([v[j] for v in sides[side][group].values()]) for j in range(2))
-                ax.plot(x, mean, style, marker="o", color=f"C{i}", label=f"{group[0]}: {side} weights")
+                ax.plot(x, mean, style, marker="o", markerfacecolor=face, color=f"C{i}",
+                        label=f"{group[0]}: {side} weights")
                 if side == "averaged":
                     ax.fill_between(x, mean - std, mean + std, color=f"C{i}", alpha=0.12)
         ax.set_title(f"{env}, {demos} demos")
         ax.set_xlabel("training steps")
         ax.set_ylabel("subtasks completed (of 4)" if env in SUBTASK_ENVS else "success (%)")
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=6, handlelength=3.5)  # long enough handles to show the dashes
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
