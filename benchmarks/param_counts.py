@@ -18,6 +18,7 @@ import lerobot_casil  # noqa: F401  (registers the policy types)
 VARIANTS = {
     "casil": {},
     "casil (w/o cognition)": {"cognition_weight": 0.0},
+    "casil (casil_bc_size: BC's transformer size)": {"n_layers": 4, "dim_feedforward": 1536},
     "bc": {},
     "bc (bc_small: CasIL's low-level size)": {"n_layers": 2, "dim_feedforward": 512},
     "hbc": {},
@@ -34,9 +35,9 @@ def main():
         config_cls = PreTrainedConfig.get_choice_class(name.split()[0])
         policy = make_policy(config_cls(device="cpu", push_to_hub=False, **overrides), ds_meta=meta)
         print(f"| {name} | {sum(p.numel() for p in policy.parameters()):,} |")
-        if name == "casil":  # the part that maps observations to actions, for the equal-footing comparison
+        if name.startswith("casil") and "cognition" not in name:  # the part that maps observations to actions, for the equal-footing comparison
             low = sum(p.numel() for m in (policy.obs_encoder, policy.low_level) for p in m.parameters())
-            print(f"| casil: observation encoder + low level | {low:,} |")
+            print(f"| {name}: observation encoder + low level | {low:,} |")
 
 
 if __name__ == "__main__":

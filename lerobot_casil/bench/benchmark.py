@@ -109,6 +109,10 @@ METHODS = {
                             ["--config_path=configs/policy/casil.json", "--policy.skill_local_history=false",
                              "--policy.mark_earlier_skills=true"]),
     "casil_wo_cognition": ("CasIL w/o Cognition", ["--config_path=configs/policy/casil_wo_cognition.json"]),
+    # Equal footing the third way: CasIL's transformers (generator and low level) at BC's size (4 layers, FF
+    # 1536) instead of the paper's 2 layers / FF 512, so its action network is as large as BC's whole model.
+    "casil_bc_size": ("CasIL, transformers at BC's size", ["--config_path=configs/policy/casil.json",
+                                                          "--policy.n_layers=4", "--policy.dim_feedforward=1536"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead
     # of BC's default, which matches CasIL's total parameter count.
