@@ -2,6 +2,7 @@
 with the trained weights, checkpoints keep both in one layout whatever the mode, and a reload acts the same."""
 
 import json
+import logging
 
 import pytest
 import torch
@@ -61,7 +62,7 @@ def test_the_average_sits_nearer_the_optimum_than_the_noisy_last_iterate():
 
 @pytest.mark.parametrize("policy_type", ["casil", "bc", "hbc"])
 def test_eval_mode_acts_with_the_average_and_train_mode_with_the_trained_weights(policy_type, fetch_dataset,
-                                                                                  tmp_path):
+                                                                                  tmp_path, caplog):
     extra = {"text_encoder": "hashing"}
     policy, meta = make_any(policy_type, fetch_dataset, ema_decay=0.9, **extra)
     train_steps(policy, meta, fetch_dataset, steps=12)  # ends in eval mode
@@ -100,8 +101,10 @@ def test_eval_mode_acts_with_the_average_and_train_mode_with_the_trained_weights
     reloaded.train()  # lerobot-train --resume: the trained weights and the update count come back
     assert _equal(_params(reloaded), trained) and int(reloaded.weight_average.updates) == 12
 
-    plain = cls.from_pretrained(tmp_path / "ckpt", config=_with(reloaded.config, ema_decay=0.0))
+    with caplog.at_level(logging.WARNING):
+        plain = cls.from_pretrained(tmp_path / "ckpt", config=_with(reloaded.config, ema_decay=0.0))
     assert plain.weight_average is None and _equal(_params(plain), trained)
+    assert not [r for r in caplog.records if "key" in r.getMessage().lower()]  # the unused average is no mismatch
 
 
 def _with(config, **fields):

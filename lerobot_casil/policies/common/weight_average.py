@@ -29,6 +29,9 @@ from torch import Tensor, nn
 WITHOUT_AVERAGE = {"ema_decay": 0.0}
 
 
+AVERAGE_PREFIX = "weight_average."  # the average's keys in a saved state dict
+
+
 def _buffer_name(parameter_name: str) -> str:
     return parameter_name.replace(".", "__")  # buffer names cannot hold dots
 
@@ -133,13 +136,17 @@ class WeightAveragingMixin:
         state = super().state_dict(destination=destination, prefix=prefix, keep_vars=keep_vars)
         if self._acting_with_average:
             for name, _ in self.named_parameters():
-                key, average_key = prefix + name, f"{prefix}weight_average.{_buffer_name(name)}"
+                key, average_key = prefix + name, f"{prefix}{AVERAGE_PREFIX}{_buffer_name(name)}"
                 state[key], state[average_key] = state[average_key], state[key]
         return state
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         # The state dict's layout is the saved one (trained weights under the parameters' names): load it into
         # that layout, then let the mode pick the weights again.
+        if self.weight_average is None:
+            # Loaded with `ema_decay` 0 (to act with the trained weights): the saved average is not wanted, and
+            # is not a mismatch to report key by key.
+            state_dict = {k: v for k, v in state_dict.items() if not k.startswith(AVERAGE_PREFIX)}
         if self._acting_with_average:
             self.weight_average.swap(self)
             self._acting_with_average = False
