@@ -35,7 +35,8 @@ def main():
         config_cls = PreTrainedConfig.get_choice_class(name.split()[0])
         policy = make_policy(config_cls(device="cpu", push_to_hub=False, **overrides), ds_meta=meta)
         print(f"| {name} | {sum(p.numel() for p in policy.parameters()):,} |")
-        if name.startswith("casil") and "cognition" not in name:  # the part that maps observations to actions, for the equal-footing comparison
+        # The part that maps observations to actions, for the equal-footing comparison.
+        if name.startswith("casil") and "cognition" not in name:
             low = sum(p.numel() for m in (policy.obs_encoder, policy.low_level) for p in m.parameters())
             print(f"| {name}: observation encoder + low level | {low:,} |")
 
