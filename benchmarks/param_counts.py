@@ -19,8 +19,11 @@ VARIANTS = {
     "casil": {},
     "casil (w/o cognition)": {"cognition_weight": 0.0},
     "casil (casil_bc_size: BC's transformer size)": {"n_layers": 4, "dim_feedforward": 1536},
+    "casil (casil_low_level_bc_size: the low level alone at BC's size)": {"low_level_n_layers": 4,
+                                                                          "low_level_dim_feedforward": 1536},
     "bc": {},
     "bc (bc_small: CasIL's low-level size)": {"n_layers": 2, "dim_feedforward": 512},
+    "bc (bc_large: casil_bc_size's total)": {"dim_feedforward": 4352},
     "hbc": {},
 }
 

@@ -45,13 +45,14 @@ tables, for the per-method sweep of a tuning env. Without `--lr` every method tr
 Methods: casil, casil_wo_cognition (the paper's "CasIL w/o Cognition"), casil_oracle (CasIL on the expert's true
 phases: an upper bound that shows what alignment costs), the ablations casil_state_end, casil_window_pos,
 casil_window_clock, casil_skill_pos, casil_across_skills, casil_no_history, casil_state_actions, casil_state_noise,
-casil_l1, casil_gmm and casil_ema (one CasIL setting each, see METHODS),
-bc, bc_small, bc_no_history, bc_state_noise, bc_l1, bc_gmm, bc_ema, hbc, hbc_ema, act and diffusion (LeRobot's,
-with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`; `act_default` / `diffusion_default`
-use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training, then `casil-option-gail` online
-from that checkpoint for `--option-gail-env-steps` env steps in the evaluation env, every checkpoint scored
-by lerobot-eval: its cell keeps the success-vs-env-steps curve; an interrupted option_gail cell keeps its H-BC
-start and the scores of its checkpoints, and resumes the online run). The Humanoid tasks are not run.
+casil_l1, casil_gmm and casil_ema (one CasIL setting each, see METHODS), the sizes casil_bc_size and
+casil_low_level_bc_size, bc, bc_small, bc_large, bc_no_history, bc_state_noise, bc_l1, bc_gmm, bc_ema, hbc,
+hbc_ema, act and diffusion (LeRobot's, with the CPU-sized configs `configs/policy/act.json` / `diffusion.json`;
+`act_default` / `diffusion_default` use LeRobot's defaults), option_gail (Option-GAIL: the hbc cell's training,
+then `casil-option-gail` online from that checkpoint for `--option-gail-env-steps` env steps in the evaluation
+env, every checkpoint scored by lerobot-eval: its cell keeps the success-vs-env-steps curve; an interrupted
+option_gail cell keeps its H-BC start and the scores of its checkpoints, and resumes the online run). The Humanoid
+tasks are not run.
 """
 
 from __future__ import annotations
@@ -113,10 +114,17 @@ METHODS = {
     # 1536) instead of the paper's 2 layers / FF 512, so its action network is as large as BC's whole model.
     "casil_bc_size": ("CasIL, transformers at BC's size", ["--config_path=configs/policy/casil.json",
                                                           "--policy.n_layers=4", "--policy.dim_feedforward=1536"]),
+    # The same with the generator at the paper's size: only the network from observations to actions grows.
+    "casil_low_level_bc_size": ("CasIL, low level at BC's size", ["--config_path=configs/policy/casil.json",
+                                                                  "--policy.low_level_n_layers=4",
+                                                                  "--policy.low_level_dim_feedforward=1536"]),
     "bc": ("BC", ["--config_path=configs/policy/bc.json"]),
     # Equal footing the other way: BC's transformer at the size of CasIL's low level (2 layers, FF 512) instead
     # of BC's default, which matches CasIL's total parameter count.
     "bc_small": ("BC, CasIL's action-network size", ["--config_path=configs/policy/bc_small.json"]),
+    # And BC grown to casil_bc_size's total (FF 4352: 4.86 M against 4.77 M), for the equal-total comparison.
+    "bc_large": ("BC, casil_bc_size's total size", ["--config_path=configs/policy/bc.json",
+                                                    "--policy.dim_feedforward=4352"]),
     "hbc": ("H-BC", ["--config_path=configs/policy/hbc.json"]),
     # The history ablation: each action from the current observation alone (H-BC's low level reads no history
     # either), against the default 8-step windows of BC and of CasIL's low level.

@@ -56,7 +56,8 @@ def test_the_progress_line_reads_a_negative_loss():
 
 def test_every_method_config_builds_its_policy_config():
     """Each benchmark method's `--config_path` exists and its policy fields build that policy type's config
-    (a renamed field or a typo fails here, not an hour into a grid); bc_small is BC at CasIL's low-level size."""
+    (a renamed field or a typo fails here, not an hour into a grid), with its `--policy.*` overrides; the size
+    variants are the sizes they are named after."""
     import json
     from pathlib import Path
 
@@ -70,10 +71,22 @@ def test_every_method_config_builds_its_policy_config():
     for method, (_, train_args) in METHODS.items():
         (path,) = [a.split("=", 1)[1] for a in train_args if a.startswith("--config_path=")]
         fields = dict(json.loads((repo / path).read_text())["policy"])
+        for arg in train_args:  # the method's own `--policy.<field>=<value>` overrides, on top of its config
+            if arg.startswith("--policy."):
+                name, value = arg.removeprefix("--policy.").split("=", 1)
+                try:
+                    fields[name] = json.loads(value)
+                except json.JSONDecodeError:
+                    fields[name] = value
         built[method] = PreTrainedConfig.get_choice_class(fields.pop("type"))(**fields)
-    casil = built["casil"]
+    casil, bc = built["casil"], built["bc"]
     assert (built["bc_small"].n_layers, built["bc_small"].dim_feedforward) == (casil.n_layers, casil.dim_feedforward)
-    assert built["bc"].n_layers > casil.n_layers
+    assert bc.n_layers > casil.n_layers
+    bc_size = (bc.n_layers, bc.dim_feedforward)
+    assert built["casil_bc_size"].low_level_size == bc_size == built["casil_low_level_bc_size"].low_level_size
+    assert (built["casil_low_level_bc_size"].n_layers, built["casil_low_level_bc_size"].dim_feedforward) == (
+        casil.n_layers, casil.dim_feedforward)
+    assert built["bc_large"].dim_feedforward > bc.dim_feedforward
 
 
 def test_several_budgets_are_separate_runs_smallest_first_with_a_plateau(tmp_path, monkeypatch):

@@ -75,3 +75,27 @@ def test_alignment_neighbours_reaches_the_aligner_and_is_validated(fetch_dataset
     assert seen["neighbours"] == 0
     with pytest.raises(ValueError, match="alignment_neighbours must be >= 0"):
         CasILConfig(device="cpu", alignment_neighbours=-1)
+
+
+def test_low_level_size_grows_the_low_level_alone_and_survives_a_reload(fetch_dataset, tmp_path):
+    """`low_level_n_layers` / `low_level_dim_feedforward` size the low level's transformer; the cognition
+    generator keeps the shared `n_layers` / `dim_feedforward`, and the saved config builds the same sizes."""
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_casil.policies.casil.configuration_casil import CasILConfig
+
+    def sizes(policy):
+        low = policy.low_level.body.encoder.layers
+        gen = policy.generator.decoder.layers
+        return (len(low), low[0].linear1.out_features), (len(gen), gen[0].linear1.out_features)
+
+    policy, _ = make_casil(fetch_dataset, n_layers=2, dim_feedforward=64, low_level_n_layers=3,
+                           low_level_dim_feedforward=96)
+    assert sizes(policy) == ((3, 96), (2, 64))
+    policy.config.save_pretrained(tmp_path)
+    reloaded = PreTrainedConfig.from_pretrained(tmp_path)
+    assert reloaded.low_level_size == (3, 96) and (reloaded.n_layers, reloaded.dim_feedforward) == (2, 64)
+    default, _ = make_casil(fetch_dataset, n_layers=2, dim_feedforward=64)
+    assert sizes(default) == ((2, 64), (2, 64))
+    with pytest.raises(ValueError, match="low_level_n_layers must be >= 1"):
+        CasILConfig(device="cpu", low_level_n_layers=0)

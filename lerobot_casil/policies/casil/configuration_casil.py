@@ -54,6 +54,10 @@ class CasILConfig(CommonPolicyConfig):
         use_alignment_cache: Reuse a cached alignment of the same data, priors and aligner settings.
         text_embed_dim: Width text embeddings are projected to (by a GLU) before they are used.
         lstm_hidden_dim: Hidden size of the LSTM that embeds the option chain (the paper's "memory").
+        low_level_n_layers / low_level_dim_feedforward: Size of the low level's transformer alone (the
+            cognition generator keeps `n_layers` / `dim_feedforward`). None (default): the shared size. The
+            low level is the network that turns observations into actions, so this grows it alone, e.g. to
+            flat BC's size (4 / 1536) for tasks that hinge on precise contacts.
         max_skill_steps: Largest in-skill step index that gets its own position embedding (later steps share
             the last one).
         cognition_weight: epsilon of the paper: weight of the cognition cross-entropy. 0 gives "CasIL w/o
@@ -162,6 +166,8 @@ class CasILConfig(CommonPolicyConfig):
     # Architecture (on top of the shared sizes).
     text_embed_dim: int = 256
     lstm_hidden_dim: int = 128
+    low_level_n_layers: int | None = None
+    low_level_dim_feedforward: int | None = None
     max_skill_steps: int = 512
     skill_local_history: bool = False
     mark_earlier_skills: bool = True
@@ -186,6 +192,13 @@ class CasILConfig(CommonPolicyConfig):
     skill_order: list[str] = field(default_factory=list)
 
     @property
+    def low_level_size(self) -> tuple[int, int]:
+        """(layers, feed-forward width) of the low level's transformer."""
+        layers = self.n_layers if self.low_level_n_layers is None else self.low_level_n_layers
+        width = self.dim_feedforward if self.low_level_dim_feedforward is None else self.low_level_dim_feedforward
+        return layers, width
+
+    @property
     def marks_earlier_skills(self) -> bool:
         """The low level's window holds earlier skills' steps and marks them."""
         return self.mark_earlier_skills and not self.skill_local_history
@@ -198,6 +211,10 @@ class CasILConfig(CommonPolicyConfig):
             raise ValueError(f"alignment_neighbours must be >= 0 (0: no refinement), got {self.alignment_neighbours}")
         if self.cognition_weight < 0:
             raise ValueError(f"cognition_weight must be >= 0, got {self.cognition_weight}")
+        for name in ("low_level_n_layers", "low_level_dim_feedforward"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1 (None: the shared size), got {value}")
         if self.termination_overshoot < 0:
             raise ValueError(f"termination_overshoot must be >= 0, got {self.termination_overshoot}")
         if self.termination_input not in TERMINATION_INPUTS:

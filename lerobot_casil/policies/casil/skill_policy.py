@@ -38,9 +38,10 @@ class SkillPolicy(nn.Module):
     def __init__(self, config: CasILConfig, action_dim: int):
         super().__init__()
         d = config.dim_model
+        n_layers, dim_feedforward = config.low_level_size
         self.goal_proj = GLU(config.text_feature_dim, d)
         self.body = CausalStepTransformer(
-            d, config.n_heads, config.n_layers, config.dim_feedforward, config.dropout,
+            d, config.n_heads, n_layers, dim_feedforward, config.dropout,
             window=config.history_length, max_steps=config.max_skill_steps,
         )
         self.action_head = ActionHead(d, action_dim, config.action_loss, config.action_mixtures)
